@@ -1,0 +1,204 @@
+"""Strapdown INS computer: ECEF-frame mechanisation of measured IMU increments.
+
+The navigation frame is ECEF, so there is no singularity anywhere, poles included; the output
+is converted to geodetic position, NED velocity and roll/pitch/true heading afterwards. Per
+sample k (interval ``dt``):
+
+* attitude: rotation vector with two-sample coning, ``phi = dth_k + dth_{k-1} x dth_k / 12``,
+  and the exact Earth-rotation step ``C_es <- R_z(-Omega dt) C_es exp(phi)``;
+* velocity: two-sample sculling, ``dv_b = dv_k + dth_k x dv_k / 2 + (dth_{k-1} x dv_k +
+  dv_{k-1} x dth_k) / 12``, resolved with the start attitude and the first-order Earth-rotation
+  term, plus gravity and Coriolis at the mid-interval state;
+* position: trapezoidal integration of velocity;
+* height: the vertical channel is unstable, so a third-order loop ties it to an external height
+  (sea level, or a depth gauge) with a triple pole at ``-1/tau`` and the ``2 g / R`` term
+  compensated.
+
+Optional position resets replace latitude and longitude at given samples (the INS keeps its
+velocity and attitude, as platform practice does).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import frames
+from ..earth import OMEGA_IE_RADPS, R_MEAN_M, normal_gravity_mps2
+
+_geo = frames.geodetic_from_xyz
+_xyz = frames.xyz_from_geodetic
+
+# state vector layout
+_R, _V, _C, _DTH, _DV, _HL = 0, 3, 6, 15, 18, 21
+STATE_SIZE = 23
+
+
+@dataclass(frozen=True)
+class HeightAiding:
+    """External height for the vertical channel.
+
+    Parameters
+    ----------
+    tau_s : float
+        Time constant of the critically damped third-order loop, s.
+    """
+
+    tau_s: float = 100.0
+
+    def gains(self) -> tuple[float, float, float]:
+        """Loop gains k1 (1/s), k2 (1/s^2, with 2 g/R compensated) and k3 (1/s^3)."""
+        t = self.tau_s
+        ws2 = 9.81 / R_MEAN_M
+        return 3.0 / t, 3.0 / t**2 + 2.0 * ws2, 1.0 / t**3
+
+
+def initial_state(r_e_m: NDArray, v_e_mps: NDArray, C_es: NDArray) -> NDArray:
+    """Pack an initial INS state (position, velocity, attitude; zero history and loop)."""
+    x = np.zeros(STATE_SIZE)
+    x[_R:_R + 3] = r_e_m
+    x[_V:_V + 3] = v_e_mps
+    x[_C:_C + 9] = np.asarray(C_es).reshape(9)
+    return x
+
+
+@numba.njit(cache=True)
+def _expm(p0, p1, p2):
+    th2 = p0 * p0 + p1 * p1 + p2 * p2
+    if th2 < 1e-12:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = np.sqrt(th2)
+        a = np.sin(th) / th
+        b = (1.0 - np.cos(th)) / th2
+    E = np.empty((3, 3))
+    E[0, 0] = 1.0 - b * (p1 * p1 + p2 * p2)
+    E[1, 1] = 1.0 - b * (p0 * p0 + p2 * p2)
+    E[2, 2] = 1.0 - b * (p0 * p0 + p1 * p1)
+    E[0, 1] = -a * p2 + b * p0 * p1
+    E[1, 0] = a * p2 + b * p0 * p1
+    E[0, 2] = a * p1 + b * p0 * p2
+    E[2, 0] = -a * p1 + b * p0 * p2
+    E[1, 2] = -a * p0 + b * p1 * p2
+    E[2, 1] = a * p0 + b * p1 * p2
+    return E
+
+
+@numba.njit(cache=True)
+def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, out_every, out_offset):
+    """Advance the state ``x`` (in place) through a block of increments.
+
+    Parameters
+    ----------
+    x : (STATE_SIZE,) state, updated in place.
+    dth, dv : (n, 3) measured increments, rad and m/s, sensor axes.
+    dt : float, sample interval, s.
+    h_ref : (n,) external height reference at each sample end, m.
+    gains : (3,) height-loop gains; all zero disables the loop.
+    reset_idx : (m,) sample indices (within the block, sorted) after which to reset position.
+    reset_lat, reset_lon : (m,) reset latitude and longitude, rad.
+    out_every : int, output decimation; outputs after samples with (i + out_offset) % out_every == 0.
+    out_offset : int
+
+    Returns
+    -------
+    out_idx : (k,) sample indices of the outputs.
+    R, V : (k, 3) ECEF position (m) and velocity (m/s).
+    C : (k, 3, 3) attitude C_es.
+    """
+    n = dth.shape[0]
+    n_out = 0
+    for i in range(n):
+        if (i + out_offset) % out_every == 0:
+            n_out += 1
+    out_idx = np.empty(n_out, np.int64)
+    R = np.empty((n_out, 3))
+    V = np.empty((n_out, 3))
+    Cout = np.empty((n_out, 3, 3))
+    k1, k2, k3 = gains[0], gains[1], gains[2]
+    Om = OMEGA_IE_RADPS
+    cw, sw = np.cos(Om * dt), np.sin(Om * dt)
+    r = x[_R:_R + 3].copy()
+    v = x[_V:_V + 3].copy()
+    C = x[_C:_C + 9].copy().reshape(3, 3)
+    pth = x[_DTH:_DTH + 3].copy()
+    pdv = x[_DV:_DV + 3].copy()
+    a_corr = x[_HL]
+    j_out = 0
+    j_res = 0
+    for i in range(n):
+        t0, t1, t2 = dth[i, 0], dth[i, 1], dth[i, 2]
+        u0, u1, u2 = dv[i, 0], dv[i, 1], dv[i, 2]
+        # coning-compensated rotation vector
+        ph0 = t0 + (pth[1] * t2 - pth[2] * t1) / 12.0
+        ph1 = t1 + (pth[2] * t0 - pth[0] * t2) / 12.0
+        ph2 = t2 + (pth[0] * t1 - pth[1] * t0) / 12.0
+        # rotation + sculling compensated velocity increment in sensor axes
+        w0 = u0 + 0.5 * (t1 * u2 - t2 * u1) + ((pth[1] * u2 - pth[2] * u1) + (pdv[1] * t2 - pdv[2] * t1)) / 12.0
+        w1 = u1 + 0.5 * (t2 * u0 - t0 * u2) + ((pth[2] * u0 - pth[0] * u2) + (pdv[2] * t0 - pdv[0] * t2)) / 12.0
+        w2 = u2 + 0.5 * (t0 * u1 - t1 * u0) + ((pth[0] * u1 - pth[1] * u0) + (pdv[0] * t1 - pdv[1] * t0)) / 12.0
+        # to ECEF with the start attitude, plus the first-order Earth-rotation term
+        e0 = C[0, 0] * w0 + C[0, 1] * w1 + C[0, 2] * w2
+        e1 = C[1, 0] * w0 + C[1, 1] * w1 + C[1, 2] * w2
+        e2 = C[2, 0] * w0 + C[2, 1] * w1 + C[2, 2] * w2
+        c0 = C[0, 0] * u0 + C[0, 1] * u1 + C[0, 2] * u2
+        c1 = C[1, 0] * u0 + C[1, 1] * u1 + C[1, 2] * u2
+        e0 += 0.5 * Om * dt * c1
+        e1 -= 0.5 * Om * dt * c0
+        # gravity and Coriolis at the mid-interval state
+        rm0 = r[0] + 0.5 * dt * v[0]
+        rm1 = r[1] + 0.5 * dt * v[1]
+        rm2 = r[2] + 0.5 * dt * v[2]
+        lat, lon, h = _geo(rm0, rm1, rm2)
+        cl, sl, co, so = np.cos(lat), np.sin(lat), np.cos(lon), np.sin(lon)
+        up0, up1, up2 = cl * co, cl * so, sl
+        g = normal_gravity_mps2(lat, h)
+        gx, gy, gz = -g * up0, -g * up1, -g * up2
+        vm0 = v[0] + 0.5 * (e0 + (gx + 2.0 * Om * v[1]) * dt)
+        vm1 = v[1] + 0.5 * (e1 + (gy - 2.0 * Om * v[0]) * dt)
+        vm2 = v[2] + 0.5 * (e2 + gz * dt)
+        # height loop (external reference); dh at mid-interval
+        dh = h + 0.5 * dt * (vm0 * up0 + vm1 * up1 + vm2 * up2) - h_ref[i]
+        av = -(k2 * dh + a_corr) * dt
+        nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
+        nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
+        nv2 = v[2] + e2 + gz * dt + av * up2
+        a_corr += k3 * dh * dt
+        r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
+        r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
+        r[2] += 0.5 * (v[2] + nv2) * dt - k1 * dh * dt * up2
+        v[0], v[1], v[2] = nv0, nv1, nv2
+        # attitude
+        E = _expm(ph0, ph1, ph2)
+        M = C @ E
+        for c in range(3):
+            a0, a1 = M[0, c], M[1, c]
+            C[0, c] = cw * a0 + sw * a1
+            C[1, c] = -sw * a0 + cw * a1
+            C[2, c] = M[2, c]
+        if i % 1000 == 999:  # re-orthonormalise (first-order correction)
+            C = 1.5 * C - 0.5 * (C @ C.T) @ C
+        pth[0], pth[1], pth[2] = t0, t1, t2
+        pdv[0], pdv[1], pdv[2] = u0, u1, u2
+        # position reset
+        while j_res < reset_idx.shape[0] and reset_idx[j_res] == i:
+            _, _, hh = _geo(r[0], r[1], r[2])
+            xx, yy, zz = _xyz(reset_lat[j_res], reset_lon[j_res], hh)
+            r[0], r[1], r[2] = xx, yy, zz
+            j_res += 1
+        if (i + out_offset) % out_every == 0:
+            out_idx[j_out] = i
+            R[j_out] = r
+            V[j_out] = v
+            Cout[j_out] = C
+            j_out += 1
+    x[_R:_R + 3] = r
+    x[_V:_V + 3] = v
+    x[_C:_C + 9] = C.reshape(9)
+    x[_DTH:_DTH + 3] = pth
+    x[_DV:_DV + 3] = pdv
+    x[_HL] = a_corr
+    return out_idx, R, V, Cout
