@@ -88,7 +88,7 @@ def _expm(p0, p1, p2):
 
 
 @numba.njit(cache=True)
-def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, out_every, out_offset):
+def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, reset_gate_m, out_every, out_offset):
     """Advance the state ``x`` (in place) through a block of increments.
 
     Parameters
@@ -100,6 +100,7 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, ou
     gains : (3,) height-loop gains; all zero disables the loop.
     reset_idx : (m,) sample indices (within the block, sorted) after which to reset position.
     reset_lat, reset_lon : (m,) reset latitude and longitude, rad.
+    reset_gate_m : float, a reset farther than this from the INS position is refused, m.
     out_every : int, output decimation; outputs after samples with (i + out_offset) % out_every == 0.
     out_offset : int
 
@@ -108,6 +109,7 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, ou
     out_idx : (k,) sample indices of the outputs.
     R, V : (k, 3) ECEF position (m) and velocity (m/s).
     C : (k, 3, 3) attitude C_es.
+    accepted : (m,) bool, which resets were applied.
     """
     n = dth.shape[0]
     n_out = 0
@@ -129,6 +131,7 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, ou
     a_corr = x[_HL]
     j_out = 0
     j_res = 0
+    accepted = np.zeros(reset_idx.shape[0], np.bool_)
     for i in range(n):
         t0, t1, t2 = dth[i, 0], dth[i, 1], dth[i, 2]
         u0, u1, u2 = dv[i, 0], dv[i, 1], dv[i, 2]
@@ -187,7 +190,9 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, ou
         while j_res < reset_idx.shape[0] and reset_idx[j_res] == i:
             _, _, hh = _geo(r[0], r[1], r[2])
             xx, yy, zz = _xyz(reset_lat[j_res], reset_lon[j_res], hh)
-            r[0], r[1], r[2] = xx, yy, zz
+            if (xx - r[0]) ** 2 + (yy - r[1]) ** 2 + (zz - r[2]) ** 2 < reset_gate_m**2:
+                r[0], r[1], r[2] = xx, yy, zz
+                accepted[j_res] = True
             j_res += 1
         if (i + out_offset) % out_every == 0:
             out_idx[j_out] = i
@@ -201,4 +206,4 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, ou
     x[_DTH:_DTH + 3] = pth
     x[_DV:_DV + 3] = pdv
     x[_HL] = a_corr
-    return out_idx, R, V, Cout
+    return out_idx, R, V, Cout, accepted

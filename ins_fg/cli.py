@@ -1,0 +1,106 @@
+"""Command-line interface: ``ins-fg simulate`` and ``ins-fg evaluate``.
+
+Every error that comes from bad input (a scenario key, a corrupt log, a missing file) is printed
+as one line on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import InsFgError
+
+SIM_HELP = """Simulate a voyage and write its log (truth, INS output, raw IMU increments, fixes,
+log speed, heading) to an MCAP file. SCENARIO is a TOML file or a built-in name
+(see datasets/scenarios/). Options override the file."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ins-fg", description="Marine inertial navigation: simulate INS voyages and evaluate them.")
+    p.add_argument("--version", action="version", version=f"ins-fg {__version__}")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("simulate", help="simulate a voyage into an MCAP log", description=SIM_HELP)
+    s.add_argument("scenario", metavar="SCENARIO", help="scenario TOML path or built-in name (e.g. default)")
+    s.add_argument("-o", "--output", required=True, metavar="voyage.mcap", help="output MCAP log (written atomically)")
+    s.add_argument("--ins", choices=["strapdown", "semi_analytic", "geometric", "analytic", "esg"],
+                   help="INS type (overrides ins.type)")
+    s.add_argument("--hours", type=float, metavar="H", help="voyage length in hours (overrides voyage.duration_h)")
+    s.add_argument("--seed", type=int, metavar="N", help="random seed; the same seed gives the same voyage bit for bit")
+    s.add_argument("--fix-interval", metavar="DUR", help="time between position fixes, e.g. 30min, 1h, 6h (bare number: hours)")
+    s.add_argument("--reset-at-fixes", action="store_true", help="reset the INS position at every accepted fix")
+    s.add_argument("--rate", type=float, metavar="HZ", help="IMU sample rate in Hz (overrides ins.rate_hz)")
+    s.add_argument("--summary", metavar="summary.json", help="write a JSON run summary")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("evaluate", help="errors of /ins/nav and /solution/nav against /truth/nav",
+                       description="Report horizontal RMS, p95, max and final position error (m), the error rate "
+                                   "(nmi/h and nmi per 24 h) and heading error of every solution topic in a log.")
+    e.add_argument("log", metavar="LOG.mcap", help="voyage log with /truth/nav")
+    e.add_argument("--json", metavar="metrics.json", help="also write the metrics as JSON (atomically)")
+    return p
+
+
+def _simulate(a: argparse.Namespace) -> int:
+    from .io.atomic import write_text_atomic
+    from .scenario import load, parse_duration_s, with_overrides
+    from .simulate import simulate
+
+    sc = load(a.scenario)
+    over = {}
+    if a.ins:
+        over["ins.type"] = a.ins
+    if a.hours is not None:
+        over["voyage.duration_h"] = a.hours
+    if a.fix_interval:
+        over["fixes.interval_h"] = parse_duration_s(a.fix_interval) / 3600.0
+    if a.reset_at_fixes:
+        over["reset.at_fixes"] = True
+    if a.rate is not None:
+        over["ins.rate_hz"] = a.rate
+    if a.seed is not None:
+        over["scenario.seed"] = a.seed
+    if over:
+        sc = with_overrides(sc, **over)
+    res = simulate(sc, a.output, progress=not a.quiet and sys.stderr.isatty())
+    s = res.summary
+    print(f"wrote {a.output}: {s['duration_h']:g} h of {s['ins_type']} INS at {s['imu_rate_hz']:g} Hz, "
+          f"{s['fixes']} fixes ({s['fix_outliers']} outliers), {s['wall_s']:.1f} s")
+    if a.summary:
+        write_text_atomic(a.summary, json.dumps(s, indent=2, default=str))
+    return 0
+
+
+def _evaluate(a: argparse.Namespace) -> int:
+    from .evaluate import evaluate_log, format_report
+    from .io.atomic import write_text_atomic
+
+    res = evaluate_log(a.log)
+    print(format_report(res))
+    if a.json:
+        write_text_atomic(a.json, json.dumps(res, indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ins-fg`` console script; returns the exit code."""
+    a = _parser().parse_args(argv)
+    try:
+        if a.cmd == "simulate":
+            return _simulate(a)
+        if a.cmd == "evaluate":
+            return _evaluate(a)
+    except InsFgError as e:
+        print(f"ins-fg {a.cmd}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"ins-fg {a.cmd}: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

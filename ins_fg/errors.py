@@ -1,0 +1,14 @@
+"""Exception types. The CLI turns each into one clear line and exit code 2."""
+from __future__ import annotations
+
+
+class InsFgError(Exception):
+    """Base of every error this package raises on purpose."""
+
+
+class ScenarioError(InsFgError, ValueError):
+    """A scenario file or option is wrong: names the key and what was expected."""
+
+
+class LogError(InsFgError):
+    """A voyage log cannot be read or written: names the file and the message or offset."""

@@ -1,0 +1,230 @@
+"""The forward simulator: scenario -> truth -> sensors -> INS -> voyage log.
+
+Data flow one way, block by block (one hour of samples at a time, so memory stays bounded on
+month-long voyages): the true trajectory gives ideal increments, the sensor models corrupt them,
+the log encoding quantises them (the INS computes from exactly what the log holds), the INS
+integrates them, and truth, INS output, IMU samples and aiding measurements go into the MCAP
+log in time order.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import __version__, aiding, frames, imu
+from .ins import strapdown
+from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, LogWriter
+from .modulation import Modulation
+from .scenario import Scenario
+from .sensors import build_accel, build_gyro
+from .units import DEG, KNOT
+from .voyage import Route, SeaState, Trajectory, generate
+
+BLOCK_S = 3600.0
+
+
+@dataclass
+class NavOutput:
+    """Navigation output at times ``t_ns`` (integer ns since start)."""
+
+    t_ns: NDArray
+    r_e_m: NDArray
+    v_e_mps: NDArray
+    C_eb: NDArray
+
+    def geodetic(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        """lat_deg, lon_deg, height_m, vel_ned_mps (n, 3), rpy_deg (n, 3) with heading in [0, 360)."""
+        lat, lon, h = frames.lla_from_ecef(self.r_e_m)
+        C_en = frames.C_en(lat, lon)
+        v_n = np.einsum("nji,nj->ni", C_en, self.v_e_mps)
+        rpy = frames.rpy_from_C_nb(np.einsum("nji,njk->nik", C_en, self.C_eb)) / DEG
+        rpy[:, 2] %= 360.0
+        return lat / DEG, lon / DEG, h, v_n, rpy
+
+
+@dataclass
+class SimulationResult:
+    """What :func:`simulate` returns: truth and INS output at the nav rate, fixes, a summary."""
+
+    scenario: Scenario
+    truth: NavOutput
+    ins: NavOutput
+    fixes: aiding.Fixes
+    summary: dict = field(default_factory=dict)
+
+
+def build_truth(sc: Scenario, rng: np.random.Generator) -> Trajectory:
+    """The true trajectory of a scenario (sea-state phases drawn from ``rng``)."""
+    v = sc.voyage
+    speeds = tuple(v.speed_kn) if isinstance(v.speed_kn, list) else (v.speed_kn,)
+    route = Route(tuple((float(a), float(b)) for a, b in v.route), speeds, v.heading_deg, v.track,
+                  v.turn_rate_dps, v.accel_mps2, v.start_at_rest, v.depth_m)
+    s = sc.sea
+    sea = SeaState(s.roll_amp_deg, s.roll_period_s, s.pitch_amp_deg, s.pitch_period_s, s.yaw_amp_deg,
+                   s.yaw_period_s, s.heave_amp_m, s.heave_period_s, tuple(rng.uniform(0, 2 * np.pi, 4)))
+    return generate(route, sea, sc.duration_s, knot_s=10.0)
+
+
+def _initial_ins_state(sc: Scenario, traj: Trajectory, C_bs0: NDArray) -> NDArray:
+    st = traj.evaluate(np.array([0.0]))
+    lat, lon, h = frames.lla_from_ecef(st.r_e_m[0])
+    C_en = frames.C_en(lat, lon)
+    r = st.r_e_m[0] + C_en @ np.asarray(sc.init.pos_error_ned_m)
+    v = st.v_e_mps[0] + C_en @ np.asarray(sc.init.vel_error_ned_mps)
+    rpy = frames.rpy_from_C_nb(C_en.T @ st.C_eb[0]) + np.asarray(sc.init.att_error_deg) * DEG
+    C_eb = C_en @ frames.C_nb_from_rpy(*rpy)
+    return strapdown.initial_state(r, v, C_eb @ C_bs0)
+
+
+def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = False) -> SimulationResult:
+    """Run a scenario; optionally write its voyage log.
+
+    Parameters
+    ----------
+    sc : Scenario
+        A validated scenario (:func:`ins_fg.scenario.load`).
+    out_path : str or Path, optional
+        MCAP file to write (atomically).
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    SimulationResult
+        Truth and INS solution at ``ins.nav_rate_hz``, the fixes, and a summary dict.
+    """
+    t_wall = time.perf_counter()
+    root = np.random.default_rng(sc.seed)
+    r_sea, r_gyro, r_accel, r_fix, r_log, r_head, r_depth = root.spawn(7)
+    traj = build_truth(sc, r_sea)
+    dt_ns = sc.dt_ns
+    dt = dt_ns / 1e9
+    n_samples = int(round(sc.duration_s * 1e9)) // dt_ns
+    out_every = int(round(sc.ins.rate_hz / sc.ins.nav_rate_hz))
+    mod = Modulation(sc.ins.rotation, sc.ins.rotation_period_s, sc.ins.rotation_move_s, sc.ins.rotation_alternate) \
+        if sc.ins.rotation != "none" else None
+    gyro = build_gyro(sc.gyro, r_gyro)
+    accel = build_accel(sc.accel, r_accel)
+    fixes = aiding.generate_fixes(traj, sc.fixes, dt_ns, r_fix)
+    logm = aiding.generate_log(traj, sc.log, dt_ns, r_log) if sc.log.enabled else None
+    head = aiding.generate_heading(traj, sc.heading, dt_ns, r_head) if sc.heading.enabled else None
+    depth = aiding.generate_depth(traj, sc.height, dt_ns, r_depth) if sc.height.source == "depth_gauge" else None
+
+    C_bs0 = mod.evaluate(np.array([0.0]), traj.duration_s)[0][0] if mod else np.eye(3)
+    x = _initial_ins_state(sc, traj, C_bs0)
+    gains = np.array(strapdown.HeightAiding(sc.ins.height_tau_s).gains())
+    enc_th, enc_v = CountEncoder(Q_DTHETA_RAD), CountEncoder(Q_DV_MPS)
+    fix_idx = fixes.t_ns // dt_ns - 1  # reset after the sample that ends at the fix time
+    resets_accepted = np.zeros(len(fixes.t_ns), bool)
+
+    writer = LogWriter(out_path, sc.start_ns) if out_path is not None else None
+    truth_parts, ins_parts = [], []
+    block = int(round(BLOCK_S / dt))
+    block -= block % max(out_every, 100)
+    block = max(block, max(out_every, 100))
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_samples, unit="sample", unit_scale=True, disable=not progress, desc="simulate", leave=False)
+    try:
+        for k0 in range(0, n_samples, block):
+            k1 = min(k0 + block, n_samples)
+            kk = np.arange(k0 + 1, k1 + 1, dtype=np.int64)
+            t_ns = kk * dt_ns
+            t_s = t_ns / 1e9
+            ideal = imu.ideal_increments(traj, t_s, dt, mod)
+            c_th = enc_th.encode(gyro.corrupt(ideal.dtheta_rad, t_s, dt))
+            c_v = enc_v.encode(accel.corrupt(ideal.dv_mps, t_s, dt))
+            dth = c_th * Q_DTHETA_RAD
+            dv = c_v * Q_DV_MPS
+            if depth is not None:
+                j = np.clip(np.searchsorted(depth["t_ns"], t_ns, side="right") - 1, 0, None)
+                h_ref = -depth["depth_m"][j]
+            else:
+                h_ref = np.full(len(kk), -sc.voyage.depth_m)
+            sel = (fix_idx >= k0) & (fix_idx < k1) if sc.reset.at_fixes else np.zeros(len(fix_idx), bool)
+            oi, R, V, C_es, acc = strapdown.run_kernel(
+                x, dth, dv, dt, h_ref, gains, (fix_idx[sel] - k0).astype(np.int64), fixes.lat_rad[sel],
+                fixes.lon_rad[sel], sc.reset.gate_m, out_every, k0 + 1)
+            resets_accepted[sel] = acc
+            to_ns = t_ns[oi]
+            if mod is not None:
+                C_bs = mod.evaluate(to_ns / 1e9, traj.duration_s)[0]
+                C_eb = C_es @ np.swapaxes(C_bs, -1, -2)
+            else:
+                C_eb = C_es
+            tru = traj.evaluate(to_ns / 1e9)
+            truth_parts.append(NavOutput(to_ns, tru.r_e_m, tru.v_e_mps, tru.C_eb))
+            ins_parts.append(NavOutput(to_ns, R, V, C_eb))
+            if writer is not None:
+                _write_block(writer, sc, k0 == 0, t_ns[0] - dt_ns, t_ns[-1], fixes, logm, head, depth, traj)
+                writer.write_imu(t_ns, c_th, c_v)
+                for topic, nav in (("/truth/nav", truth_parts[-1]), ("/ins/nav", ins_parts[-1])):
+                    writer.write_nav(topic, nav.t_ns, *nav.geodetic())
+            bar.update(k1 - k0)
+        bar.close()
+        truth = _cat(truth_parts)
+        ins = _cat(ins_parts)
+        summary = {
+            "scenario": sc.name, "seed": sc.seed, "ins_type": sc.ins.type, "duration_h": sc.voyage.duration_h,
+            "imu_samples": int(n_samples), "imu_rate_hz": sc.ins.rate_hz, "nav_samples": int(len(truth.t_ns)),
+            "fixes": int(len(fixes.t_ns)), "fix_outliers": int(fixes.outlier.sum()),
+            "resets_applied": int(resets_accepted.sum()) if sc.reset.at_fixes else 0,
+            "resets_refused_by_gate": int((~resets_accepted).sum()) if sc.reset.at_fixes else 0,
+            "gyro_truth": gyro.truth(), "accel_truth": accel.truth(),
+        }
+        if writer is not None:
+            truth_params = {"gyro": gyro.truth(), "accel": accel.truth(),
+                            "sea_phases_rad": list(traj.sea.phases_rad),
+                            "log_current_ned_mps": sc.log.current_ned_mps if sc.log.enabled else None}
+            writer.add_metadata("ins_fg.run", {
+                "scenario_toml": sc.to_toml(), "seed": str(sc.seed), "ins_fg_version": __version__,
+                "truth_parameters_json": json.dumps(truth_params), "start_utc": sc.voyage.start,
+                "start_ns": str(sc.start_ns), "imu_dt_ns": str(dt_ns)})
+            writer.close()
+    except BaseException as e:
+        bar.close()
+        if writer is not None:
+            writer.abort(e)
+        raise
+    summary["wall_s"] = time.perf_counter() - t_wall
+    return SimulationResult(sc, truth, ins, fixes, summary)
+
+
+def _cat(parts: list[NavOutput]) -> NavOutput:
+    return NavOutput(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("t_ns", "r_e_m", "v_e_mps", "C_eb")))
+
+
+def _write_block(w: LogWriter, sc: Scenario, first: bool, t_lo: int, t_hi: int, fixes: aiding.Fixes,
+                 logm, head, depth, traj: Trajectory) -> None:
+    """Aiding messages whose times fall in ``(t_lo, t_hi]`` (``[0, t_hi]`` for the first block)."""
+    def sel(t):
+        return ((t > t_lo) | first) & (t <= t_hi)
+
+    m = sel(fixes.t_ns)
+    if m.any():
+        w.write_fixes("/fix", fixes.t_ns[m], fixes.lat_rad[m] / DEG, fixes.lon_rad[m] / DEG, fixes.height_m[m],
+                      fixes.cov_enu_m2()[m], fixes.kind)
+        w.write_json("/truth/fix", "ins_fg.FixTruth", fixes.t_ns[m],
+                     [{"t_s": t / 1e9, "outlier": bool(o), "error_ned_m": e.tolist()}
+                      for t, o, e in zip(fixes.t_ns[m], fixes.outlier[m], fixes.error_ned_m[m])])
+    if logm is not None:
+        m = sel(logm["t_ns"])
+        w.write_json("/log", "ins_fg.LogSpeed", logm["t_ns"][m],
+                     [{"t_s": t / 1e9, "kind": sc.log.kind, "vel_fwd_mps": float(a),
+                       "vel_stbd_mps": None if np.isnan(b) else float(b), "sigma_mps": float(s)}
+                      for t, a, b, s in zip(logm["t_ns"][m], logm["vel_fwd_mps"][m], logm["vel_stbd_mps"][m], logm["sigma_mps"][m])])
+    if head is not None:
+        m = sel(head["t_ns"])
+        w.write_json("/heading", "ins_fg.Heading", head["t_ns"][m],
+                     [{"t_s": t / 1e9, "kind": sc.heading.kind, "heading_deg": float(a), "sigma_deg": float(s)}
+                      for t, a, s in zip(head["t_ns"][m], head["heading_deg"][m], head["sigma_deg"][m])])
+    if depth is not None:
+        m = sel(depth["t_ns"])
+        w.write_json("/depth", "ins_fg.Depth", depth["t_ns"][m],
+                     [{"t_s": t / 1e9, "depth_m": float(a), "sigma_m": float(s)}
+                      for t, a, s in zip(depth["t_ns"][m], depth["depth_m"][m], depth["sigma_m"][m])])
