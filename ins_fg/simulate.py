@@ -71,13 +71,21 @@ def build_truth(sc: Scenario, rng: np.random.Generator) -> Trajectory:
 
 
 def _initial_ins_state(sc: Scenario, traj: Trajectory, C_bs0: NDArray) -> NDArray:
+    """INS state at t = 0: the truth plus the ``[init]`` errors.
+
+    The velocity and attitude errors are relative to the INS's own local level (at its erroneous
+    position), so an initial position error alone is a pure offset and does not excite the
+    Schuler loop.
+    """
     st = traj.evaluate(np.array([0.0]))
     lat, lon, h = frames.lla_from_ecef(st.r_e_m[0])
-    C_en = frames.C_en(lat, lon)
-    r = st.r_e_m[0] + C_en @ np.asarray(sc.init.pos_error_ned_m)
-    v = st.v_e_mps[0] + C_en @ np.asarray(sc.init.vel_error_ned_mps)
-    rpy = frames.rpy_from_C_nb(C_en.T @ st.C_eb[0]) + np.asarray(sc.init.att_error_deg) * DEG
-    C_eb = C_en @ frames.C_nb_from_rpy(*rpy)
+    C_en_true = frames.C_en(lat, lon)
+    r = st.r_e_m[0] + C_en_true @ np.asarray(sc.init.pos_error_ned_m)
+    lat_i, lon_i, _ = frames.lla_from_ecef(r)
+    C_en_ins = frames.C_en(lat_i, lon_i)
+    v = C_en_ins @ (C_en_true.T @ st.v_e_mps[0] + np.asarray(sc.init.vel_error_ned_mps))
+    rpy = frames.rpy_from_C_nb(C_en_true.T @ st.C_eb[0]) + np.asarray(sc.init.att_error_deg) * DEG
+    C_eb = C_en_ins @ frames.C_nb_from_rpy(*rpy)
     return strapdown.initial_state(r, v, C_eb @ C_bs0)
 
 
@@ -161,10 +169,17 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
             truth_parts.append(NavOutput(to_ns, tru.r_e_m, tru.v_e_mps, tru.C_eb))
             ins_parts.append(NavOutput(to_ns, R, V, C_eb))
             if writer is not None:
-                _write_block(writer, sc, k0 == 0, t_ns[0] - dt_ns, t_ns[-1], fixes, logm, head, depth, traj)
-                writer.write_imu(t_ns, c_th, c_v)
-                for topic, nav in (("/truth/nav", truth_parts[-1]), ("/ins/nav", ins_parts[-1])):
-                    writer.write_nav(topic, nav.t_ns, *nav.geodetic())
+                # interleave topics minute by minute so the log is time-ordered for streaming
+                geo = {"/truth/nav": truth_parts[-1].geodetic(), "/ins/nav": ins_parts[-1].geodetic()}
+                step = max(int(round(60.0 / dt)), 1)
+                for s0 in range(0, len(t_ns), step):
+                    s1 = min(s0 + step, len(t_ns))
+                    lo, hi = int(t_ns[s0]) - dt_ns, int(t_ns[s1 - 1])
+                    _write_block(writer, sc, k0 == 0 and s0 == 0, lo, hi, fixes, logm, head, depth, traj)
+                    writer.write_imu(t_ns[s0:s1], c_th[s0:s1], c_v[s0:s1])
+                    m = (to_ns > lo) & (to_ns <= hi)
+                    for topic, g in geo.items():
+                        writer.write_nav(topic, to_ns[m], *(x[m] for x in g))
             bar.update(k1 - k0)
         bar.close()
         truth = _cat(truth_parts)
@@ -174,7 +189,7 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
             "imu_samples": int(n_samples), "imu_rate_hz": sc.ins.rate_hz, "nav_samples": int(len(truth.t_ns)),
             "fixes": int(len(fixes.t_ns)), "fix_outliers": int(fixes.outlier.sum()),
             "resets_applied": int(resets_accepted.sum()) if sc.reset.at_fixes else 0,
-            "resets_refused_by_gate": int((~resets_accepted).sum()) if sc.reset.at_fixes else 0,
+            "resets_refused_by_gate": int((~resets_accepted[fix_idx >= 0]).sum()) if sc.reset.at_fixes else 0,
             "gyro_truth": gyro.truth(), "accel_truth": accel.truth(),
         }
         if writer is not None:

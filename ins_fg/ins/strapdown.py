@@ -14,8 +14,11 @@ sample k (interval ``dt``):
   (sea level, or a depth gauge) with a triple pole at ``-1/tau`` and the ``2 g / R`` term
   compensated.
 
-Optional position resets replace latitude and longitude at given samples (the INS keeps its
-velocity and attitude, as platform practice does).
+Optional position resets replace latitude and longitude at given samples. As in platform
+practice (DOMAIN.md 5.3) the INS keeps its velocity error and its tilt: velocity and attitude are
+carried with the local-level frame from the old to the new position, so that only the position
+error is removed and the Schuler loop (which in ECEF closes through the gravity direction at the
+computed position) is not excited by the jump.
 """
 from __future__ import annotations
 
@@ -188,9 +191,23 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
         pdv[0], pdv[1], pdv[2] = u0, u1, u2
         # position reset
         while j_res < reset_idx.shape[0] and reset_idx[j_res] == i:
-            _, _, hh = _geo(r[0], r[1], r[2])
+            la0, lo0, hh = _geo(r[0], r[1], r[2])
             xx, yy, zz = _xyz(reset_lat[j_res], reset_lon[j_res], hh)
             if (xx - r[0]) ** 2 + (yy - r[1]) ** 2 + (zz - r[2]) ** 2 < reset_gate_m**2:
+                # carry velocity and attitude with the local-level frame from the old to the new
+                # position: the INS keeps its velocity error and its tilt relative to its own
+                # level (the Schuler-loop state), and only the position error is removed
+                a0, a1, a2 = np.cos(la0) * np.cos(lo0), np.cos(la0) * np.sin(lo0), np.sin(la0)
+                la1, lo1 = reset_lat[j_res], reset_lon[j_res]
+                b0, b1, b2 = np.cos(la1) * np.cos(lo1), np.cos(la1) * np.sin(lo1), np.sin(la1)
+                ax0, ax1, ax2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+                sn = np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
+                if sn > 0.0:
+                    ang = np.arctan2(sn, a0 * b0 + a1 * b1 + a2 * b2) / sn
+                    Rr = _expm(ax0 * ang, ax1 * ang, ax2 * ang)
+                    C = Rr @ C
+                    vv = Rr @ v
+                    v[0], v[1], v[2] = vv[0], vv[1], vv[2]
                 r[0], r[1], r[2] = xx, yy, zz
                 accepted[j_res] = True
             j_res += 1

@@ -159,7 +159,7 @@ class LogWriter:
         self.start_ns = int(start_ns)
         self._cm = atomic_open(self.path, "wb")
         self._f = self._cm.__enter__()
-        self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=1024 * 1024)
         self._w.start(profile="", library="ins_fg")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -227,8 +227,11 @@ class LogWriter:
                    "position_covariance_type": 2}
             self._put(topic, "foxglove.LocationFix", int(tn), json.dumps(rec, separators=(",", ":")).encode())
 
-    def write_imu(self, t_ns: NDArray, dtheta_counts: NDArray, dv_counts: NDArray, block: int = 100) -> None:
-        """Write IMU samples as ``ins_fg.ImuBlock`` messages of ``block`` samples each."""
+    def write_imu(self, t_ns: NDArray, dtheta_counts: NDArray, dv_counts: NDArray, block: int | None = None) -> None:
+        """Write IMU samples as ``ins_fg.ImuBlock`` messages of ``block`` samples (default: 1 s each)."""
+        if block is None:
+            dt_ns = int(t_ns[1] - t_ns[0]) if len(t_ns) > 1 else 1_000_000_000
+            block = int(min(max(1, 1_000_000_000 // max(dt_ns, 1)), 65535))
         for k in range(0, len(t_ns), block):
             sl = slice(k, k + block)
             self._put("/imu", "ins_fg.ImuBlock", int(t_ns[sl][0]),

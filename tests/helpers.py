@@ -1,0 +1,42 @@
+"""Shared test helpers: small scenarios built from dicts."""
+from __future__ import annotations
+
+import numpy as np
+
+from ins_fg import frames
+from ins_fg.scenario import from_dict
+from ins_fg.simulate import simulate
+
+
+def scenario(**sections):
+    """A scenario from keyword sections, e.g. ``scenario(voyage={...}, gyro={...})``."""
+    d = {k: v for k, v in sections.items()}
+    d.setdefault("fixes", {"enabled": False})
+    return from_dict(d)
+
+
+def stationary(hours: float, rate_hz: float = 10.0, lat: float = 45.0, **sections):
+    """Stationary ship at ``lat`` with heading north, calm sea, no fixes."""
+    v = {"duration_h": hours, "route": [[lat, 10.0]], "heading_deg": 0.0}
+    ins = {"rate_hz": rate_hz, **sections.pop("ins", {})}
+    return scenario(voyage=v, ins=ins, **sections)
+
+
+def ned_error(res):
+    """INS minus truth position error in the true NED frame (n, 3), m, and times (s)."""
+    return frames.error_ned_m(res.ins.r_e_m, res.truth.r_e_m), res.truth.t_ns / 1e9
+
+
+def horiz_error(res):
+    """Horizontal INS error (n,), m."""
+    return frames.horizontal_error_m(res.ins.r_e_m, res.truth.r_e_m)[0]
+
+
+def run(sc):
+    return simulate(sc)
+
+
+def vel_error_ned(res):
+    lat, lon, _ = frames.lla_from_ecef(res.truth.r_e_m)
+    C = frames.C_en(lat, lon)
+    return np.einsum("nji,nj->ni", C, res.ins.v_e_mps - res.truth.v_e_mps)
