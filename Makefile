@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/ins-fg simulate default -o out/demo.mcap --hours 6 --seed 1 --fix-interval 1h
+	$(BIN)/ins-fg simulate default -o out/demo.mcap
 	$(BIN)/ins-fg evaluate out/demo.mcap --json out/demo_metrics.json
 
 test: $(STAMP)

@@ -43,6 +43,12 @@ def test_bad_scenario_exits_2_from_cli(tmp_path, capsys):
 
 
 def test_builtin_scenarios_load():
+    from ins_fg.scenario import SCENARIO_DIR
+
+    names = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    assert {"default", "stationary_45n", "route_20kn", "polar"} <= set(names)
+    for n in names:
+        load(n)
     sc = load("default")
     assert sc.gyro.preset == "nav_rlg" and sc.voyage.duration_h == 24.0
     assert loads(sc.to_toml()).to_dict() == sc.to_dict()
