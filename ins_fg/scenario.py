@@ -393,6 +393,8 @@ def validate(sc: Scenario) -> None:
         raise _err("gyro.harmonic_period_h", "expected > 0")
     if g.model != "rlg" and ins.type == "strapdown":
         raise _err("gyro.model", f"a strapdown INS uses ring laser gyros ('rlg'), not {g.model!r}")
+    if a.model != "pendulous":
+        raise _err("accel.model", f"{a.model!r} accelerometer dynamics are not modelled yet; available: pendulous")
 
 
 def load(source: str | Path, seed: int | None = None) -> Scenario:
