@@ -6,7 +6,6 @@ figure. ``--quick`` uses 2 h spans instead of 24 h for the accuracy cases.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys

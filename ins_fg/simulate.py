@@ -22,7 +22,7 @@ from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, LogWriter
 from .modulation import Modulation
 from .scenario import Scenario
 from .sensors import build_accel, build_gyro
-from .units import DEG, KNOT
+from .units import DEG
 from .voyage import Route, SeaState, Trajectory, generate
 
 BLOCK_S = 3600.0

@@ -1,12 +1,11 @@
 """Scenario validation, the CLI, the MCAP log and repeatability."""
 import json
-import os
 
 import numpy as np
 import pytest
 from helpers import horiz_error, run, stationary
 
-from ins_fg import cli, frames
+from ins_fg import cli
 from ins_fg.errors import LogError, ScenarioError
 from ins_fg.io.mcap_log import CountEncoder, decode_imu_block, encode_imu_block, read_log
 from ins_fg.scenario import load, loads, parse_duration_s
@@ -160,7 +159,6 @@ def test_same_seed_same_voyage_bit_for_bit():
 
 
 def test_fix_outages_and_outliers():
-    from ins_fg.scenario import with_overrides
 
     sc = stationary(10.0, rate_hz=1.0, fixes={"interval_h": 0.1, "sigma_m": 10.0, "outages_h": [[2.0, 4.0]],
                                               "outlier_rate": 0.2})
