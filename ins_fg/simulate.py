@@ -175,7 +175,7 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
                 for s0 in range(0, len(t_ns), step):
                     s1 = min(s0 + step, len(t_ns))
                     lo, hi = int(t_ns[s0]) - dt_ns, int(t_ns[s1 - 1])
-                    _write_block(writer, sc, k0 == 0 and s0 == 0, lo, hi, fixes, logm, head, depth, traj)
+                    _write_block(writer, sc, k0 == 0 and s0 == 0, lo, hi, fixes, logm, head, depth)
                     writer.write_imu(t_ns[s0:s1], c_th[s0:s1], c_v[s0:s1])
                     m = (to_ns > lo) & (to_ns <= hi)
                     for topic, g in geo.items():
@@ -215,7 +215,7 @@ def _cat(parts: list[NavOutput]) -> NavOutput:
 
 
 def _write_block(w: LogWriter, sc: Scenario, first: bool, t_lo: int, t_hi: int, fixes: aiding.Fixes,
-                 logm, head, depth, traj: Trajectory) -> None:
+                 logm, head, depth) -> None:
     """Aiding messages whose times fall in ``(t_lo, t_hi]`` (``[0, t_hi]`` for the first block)."""
     def sel(t):
         return ((t > t_lo) | first) & (t <= t_hi)
