@@ -1,0 +1,314 @@
+"""IMU preintegration factor for long voyages, in the Earth-fixed (ECEF) frame.
+
+Why not GTSAM's ``ImuFactor`` with ``omegaCoriolis`` as it stands? Three measured or derived
+pitfalls (DOMAIN.md section 7, and one more found here):
+
+1. ``n_gravity`` must be gravitation (the wheel adds the centrifugal term itself), and it is one
+   constant per factor, with no derivative with respect to position. The gravity gradient
+   (``-g/R`` horizontally) is what closes the Schuler loop; without its Jacobian a Gauss-Newton
+   step that moves the track by kilometres gets the Schuler dynamics wrong.
+2. The preintegration resolves each specific-force sample with the attitude at the *start* of
+   the sample: a bias of ``(dt/2) w x f``.
+3. The Earth-rate correction is *added* to the preintegrated rotation vector in the tangent
+   space, ``R_i Exp(log dR - R_i^T Omega dt)``, instead of composed with it. For a ship whose
+   rolling turns it 0.1 rad within a 10 s node interval the difference, about
+   ``|log dR| |Omega dt| / 2 = 4e-5 rad`` per factor, is larger than a navigation-grade tilt.
+
+So this module keeps GTSAM's preintegration (``gtsam.PreintegratedImuMeasurements``, which
+integrates the samples, propagates the noise covariance and gives the bias Jacobians) and
+computes the factor's residual itself, exactly, in an inertial frame: the ECEF frame frozen at
+the start time ``t_i`` of each factor. With ``E = R_z(Omega tau)`` (the Earth's rotation over
+``tau = t_j - t_i``, taking ECEF coordinates at ``t_j`` to those at ``t_i``):
+
+* rotation: ``C_eb(t_j) = E^T C_eb(t_i) dR``, residual ``log(dR^T C_i^T E C_j)``;
+* inertial velocity ``u = v + Omega x r``: ``E u_j = u_i + Gamma_v + C_i dV``;
+* inertial position: ``E r_j = r_i + u_i tau + Gamma_p + C_i dP``;
+
+where ``Gamma_v = tau (G_i + E G_j) / 2`` and ``Gamma_p = tau^2 (G_i / 3 + E G_j / 6)`` are the
+single and double integrals of gravitation ``G`` (``frames.gravitation_ecef``) along the
+segment, linear in time between the two nodes' values. The Jacobians carry the gravity
+gradient. Pitfall 2 is removed before GTSAM sees the data: the raw increments are combined
+(two-sample coning and sculling) into super-samples whose velocity increment is resolved
+exactly in the super-sample's start frame, so GTSAM's start-of-sample resolution is exact.
+
+State tangent (``NAV_DIM = 9``), the smoother's convention: ``[dtheta_b, dr_e, dv_e]`` with
+``C_eb <- C_eb exp(dtheta_b)``, ``r_e <- r_e + dr_e``, ``v_e <- v_e + dv_e``. Residual order
+``[theta, p, v]``, the order of GTSAM's ``preintMeasCov``. Bias order ``[accel, gyro]``, the order
+of ``gtsam.imuBias.ConstantBias``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from ins_fg import frames
+from ins_fg.earth import GM_M3PS2, OMEGA_IE_RADPS
+from ins_fg.rotations import exp_so3, jr_inv, log_so3, skew
+
+NAV_DIM = 9
+OMEGA_E = np.array([0.0, 0.0, OMEGA_IE_RADPS])
+
+
+@numba.njit(cache=True)
+def _supersample_kernel(dth, dv, seg_start, seg_end):
+    """Combine raw increments ``[seg_start[k], seg_end[k])`` into one rotation vector and one
+    velocity increment resolved in the segment's start frame (two-sample coning and sculling)."""
+    n = len(seg_start)
+    th_out = np.zeros((n, 3))
+    v_out = np.zeros((n, 3))
+    for k in range(n):
+        C = np.eye(3)
+        vs = np.zeros(3)
+        pth = np.zeros(3)
+        pv = np.zeros(3)
+        for i in range(seg_start[k], seg_end[k]):
+            a = dth[i]
+            b = dv[i]
+            if i == seg_start[k]:
+                # the coning and sculling terms couple to the previous raw sample, if any
+                j = i - 1 if i > 0 else i
+                pth[:] = dth[j]
+                pv[:] = dv[j]
+            # sculling-corrected velocity increment in the frame at the start of sample i
+            sc = b + 0.5 * np.cross(a, b) + (np.cross(pth, b) + np.cross(pv, a)) / 12.0
+            vs += C @ sc
+            phi = a + np.cross(pth, a) / 12.0
+            th2 = phi @ phi
+            K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+            if th2 < 1e-12:
+                ca, cb = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+            else:
+                t = np.sqrt(th2)
+                ca, cb = np.sin(t) / t, (1.0 - np.cos(t)) / th2
+            C = C @ (np.eye(3) + ca * K + cb * (K @ K))
+            pth[:] = a
+            pv[:] = b
+        # rotation vector of C
+        tr = min(max((C[0, 0] + C[1, 1] + C[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+        ang = np.arccos(tr)
+        w = np.array([C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]])
+        s = 0.5 if ang < 1e-6 else ang / (2.0 * np.sin(ang))
+        th_out[k] = s * w
+        v_out[k] = vs
+    return th_out, v_out
+
+
+def supersample(dth_rad: NDArray, dv_mps: NDArray, seg_start: NDArray, seg_end: NDArray) -> tuple[NDArray, NDArray]:
+    """Combine raw IMU increments into super-samples.
+
+    Parameters
+    ----------
+    dth_rad, dv_mps : (n, 3) raw angle and velocity increments, sensor axes, rad and m/s.
+    seg_start, seg_end : (m,) int, each super-sample spans raw samples ``[seg_start, seg_end)``.
+
+    Returns
+    -------
+    dtheta_rad : (m, 3) rotation vector of each super-sample (start frame to end frame).
+    dv_mps : (m, 3) velocity increment of each super-sample, resolved in its start frame.
+    """
+    return _supersample_kernel(np.ascontiguousarray(dth_rad, float), np.ascontiguousarray(dv_mps, float),
+                               np.asarray(seg_start, np.int64), np.asarray(seg_end, np.int64))
+
+
+@dataclass
+class ImuNoise:
+    """Continuous-time noise densities of the IMU, SI units.
+
+    Attributes
+    ----------
+    arw_rad_rts : float, gyro angle random walk, rad/sqrt(s).
+    vrw_mps_rts : float, accelerometer velocity random walk, m/s/sqrt(s).
+    integration_sigma_m_rts : float, GTSAM's integration (position) noise, m/sqrt(s).
+    """
+
+    arw_rad_rts: float
+    vrw_mps_rts: float
+    integration_sigma_m_rts: float = 1e-7
+
+
+@dataclass
+class Preintegrated:
+    """Preintegrated IMU measurements of ``n`` factors (one per node interval).
+
+    Attributes
+    ----------
+    dt_s : (n,) interval length, s.
+    dR : (n, 3, 3) body rotation from the start to the end of the interval (inertial rates).
+    dP_m, dV_mps : (n, 3) preintegrated position and velocity, start body frame.
+    H_bias : (n, 9, 6) Jacobian of ``[log dR, dP, dV]`` with respect to the bias ``[accel, gyro]``.
+    cov : (n, 9, 9) covariance of ``[theta, p, v]``.
+    bias_hat : (6,) the bias the increments were preintegrated with (``[accel, gyro]``).
+    """
+
+    dt_s: NDArray
+    dR: NDArray
+    dP_m: NDArray
+    dV_mps: NDArray
+    H_bias: NDArray
+    cov: NDArray
+    bias_hat: NDArray
+
+    def __len__(self) -> int:
+        return len(self.dt_s)
+
+    def inflate(self, k: int, rate_sigma_radps: float, accel_sigma_mps2: float) -> None:
+        """Add the uncertainty of motion that nothing measured to factor ``k`` (a data gap)."""
+        T = self.dt_s[k]
+        add = np.zeros(9)
+        add[0:3] = (rate_sigma_radps * T) ** 2
+        add[3:6] = (0.5 * accel_sigma_mps2 * T**2) ** 2
+        add[6:9] = (accel_sigma_mps2 * T) ** 2
+        self.cov[k] += np.diag(add)
+
+
+def preintegrate(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, factor_of: NDArray, n_factors: int,
+                 noise: ImuNoise, bias_hat: NDArray | None = None) -> Preintegrated:
+    """Preintegrate super-samples with GTSAM, one ``PreintegratedImuMeasurements`` per factor.
+
+    Parameters
+    ----------
+    dtheta_rad, dv_mps : (m, 3) super-sample increments (see :func:`supersample`).
+    dt_s : (m,) super-sample durations, s.
+    factor_of : (m,) int, the factor (node interval) each super-sample belongs to, non-decreasing.
+    n_factors : int
+    noise : ImuNoise
+    bias_hat : (6,) bias to preintegrate with, ``[accel m/s^2, gyro rad/s]`` (default zero).
+    """
+    import gtsam
+
+    bias_hat = np.zeros(6) if bias_hat is None else np.asarray(bias_hat, float)
+    p = gtsam.PreintegrationParams.MakeSharedU(0.0)
+    p.setGyroscopeCovariance(noise.arw_rad_rts**2 * np.eye(3))
+    p.setAccelerometerCovariance(noise.vrw_mps_rts**2 * np.eye(3))
+    p.setIntegrationCovariance(noise.integration_sigma_m_rts**2 * np.eye(3))
+    bh = gtsam.imuBias.ConstantBias(bias_hat[:3], bias_hat[3:])
+    pim = gtsam.PreintegratedImuMeasurementsManifold(p, bh)
+    acc = dv_mps / dt_s[:, None]
+    omg = dtheta_rad / dt_s[:, None]
+    bounds = np.searchsorted(factor_of, np.arange(n_factors + 1))
+    out_dt = np.zeros(n_factors)
+    dR = np.zeros((n_factors, 3, 3))
+    dP = np.zeros((n_factors, 3))
+    dV = np.zeros((n_factors, 3))
+    H = np.zeros((n_factors, 9, 6))
+    cov = np.zeros((n_factors, 9, 9))
+    origin = gtsam.NavState()
+    step = np.array([1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-6])  # m/s^2 and rad/s: the model is linear in the bias
+    integrate = pim.integrateMeasurement
+    for k in range(n_factors):
+        pim.resetIntegration()
+        for s in range(bounds[k], bounds[k + 1]):
+            integrate(acc[s], omg[s], dt_s[s])
+        out_dt[k] = pim.deltaTij()
+        ns0 = pim.predict(origin, bh)
+        R0 = ns0.attitude().matrix()
+        dR[k], dP[k], dV[k] = R0, ns0.position(), ns0.velocity()
+        cov[k] = pim.preintMeasCov()
+        for c in range(6):
+            db = bias_hat.copy()
+            db[c] += step[c]
+            ns = pim.predict(origin, gtsam.imuBias.ConstantBias(db[:3], db[3:]))
+            H[k, 0:3, c] = _log_small(R0.T @ ns.attitude().matrix()) / step[c]
+            H[k, 3:6, c] = (ns.position() - dP[k]) / step[c]
+            H[k, 6:9, c] = (ns.velocity() - dV[k]) / step[c]
+    return Preintegrated(out_dt, dR, dP, dV, H, cov, bias_hat)
+
+
+def _log_small(C: NDArray) -> NDArray:
+    """Rotation vector of one rotation matrix, accurate for small angles (not near pi)."""
+    w = 0.5 * np.array([C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]])
+    s = np.sqrt(w @ w)
+    if s < 1e-300:
+        return w
+    ang = np.arctan2(s, 0.5 * (C[0, 0] + C[1, 1] + C[2, 2] - 1.0))
+    return w * (ang / s)
+
+
+def gravity_gradient(r_e_m: NDArray) -> NDArray:
+    """Gradient of gravitation with respect to ECEF position (point-mass term), 1/s^2, (n, 3, 3)."""
+    r = np.asarray(r_e_m, float)
+    rn = np.linalg.norm(r, axis=-1)[..., None, None]
+    u = r[..., :, None] / rn
+    return -GM_M3PS2 / rn**3 * (np.eye(3) - 3.0 * u * np.swapaxes(u, -1, -2))
+
+
+def _rz_active(a: NDArray) -> NDArray:
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, C_j: NDArray, r_j: NDArray,
+                  v_j: NDArray, bias_i: NDArray, jacobians: bool = True):
+    """Residuals (and Jacobians) of ``n`` IMU factors between consecutive node states.
+
+    Parameters
+    ----------
+    pre : Preintegrated, n factors.
+    C_i, C_j : (n, 3, 3) body-to-ECEF attitude at the start and end nodes.
+    r_i, r_j : (n, 3) ECEF position, m.  v_i, v_j : (n, 3) ECEF velocity, m/s.
+    bias_i : (n, 6) IMU bias over the interval, ``[accel m/s^2, gyro rad/s]``.
+    jacobians : bool
+
+    Returns
+    -------
+    res : (n, 9) residual ``[theta, p, v]`` (rad, m, m/s).
+    J_i, J_j : (n, 9, 9) Jacobians with respect to the node tangents ``[dtheta_b, dr_e, dv_e]``.
+    J_b : (n, 9, 6) Jacobian with respect to the bias.
+    """
+    tau = pre.dt_s
+    E = _rz_active(OMEGA_IE_RADPS * tau)
+    db = bias_i - pre.bias_hat
+    corr = np.einsum("nij,nj->ni", pre.H_bias, db)
+    dR = pre.dR @ exp_so3(corr[:, 0:3])
+    dP = pre.dP_m + corr[:, 3:6]
+    dV = pre.dV_mps + corr[:, 6:9]
+    G_i = frames.gravitation_ecef(r_i)
+    EG_j = np.einsum("nij,nj->ni", E, frames.gravitation_ecef(r_j))
+    u_i = v_i + np.cross(OMEGA_E, r_i)
+    u_j = v_j + np.cross(OMEGA_E, r_j)
+    Er_j = np.einsum("nij,nj->ni", E, r_j)
+    Eu_j = np.einsum("nij,nj->ni", E, u_j)
+    t1 = tau[:, None]
+    w_p = Er_j - r_i - u_i * t1 - t1**2 * (G_i / 3.0 + EG_j / 6.0)
+    w_v = Eu_j - u_i - 0.5 * t1 * (G_i + EG_j)
+    CiT = np.swapaxes(C_i, -1, -2)
+    M = np.swapaxes(dR, -1, -2) @ CiT @ E @ C_j
+    r_th = log_so3(M)
+    r_p = np.einsum("nij,nj->ni", CiT, w_p) - dP
+    r_v = np.einsum("nij,nj->ni", CiT, w_v) - dV
+    res = np.concatenate([r_th, r_p, r_v], axis=1)
+    if not jacobians:
+        return res
+    n = len(tau)
+    Jri = jr_inv(r_th)
+    W = skew(OMEGA_E)
+    I3 = np.eye(3)
+    Gg_i = gravity_gradient(r_i)
+    Gg_j = gravity_gradient(r_j)
+    J_i = np.zeros((n, 9, 9))
+    J_j = np.zeros((n, 9, 9))
+    J_b = np.zeros((n, 9, 6))
+    MT = np.swapaxes(M, -1, -2)
+    dRT = np.swapaxes(dR, -1, -2)
+    J_i[:, 0:3, 0:3] = -Jri @ MT @ dRT
+    J_j[:, 0:3, 0:3] = Jri
+    J_b[:, 0:3, :] = -Jri @ MT @ pre.H_bias[:, 0:3, :]
+    t2 = t1[:, :, None]
+    # position rows
+    J_i[:, 3:6, 0:3] = skew(np.einsum("nij,nj->ni", CiT, w_p))
+    J_i[:, 3:6, 3:6] = CiT @ (-I3 - t2 * W - t2**2 / 3.0 * Gg_i)
+    J_i[:, 3:6, 6:9] = -t2 * CiT
+    J_j[:, 3:6, 3:6] = CiT @ E @ (I3 - t2**2 / 6.0 * Gg_j)
+    J_b[:, 3:6, :] = -pre.H_bias[:, 3:6, :]
+    # velocity rows
+    J_i[:, 6:9, 0:3] = skew(np.einsum("nij,nj->ni", CiT, w_v))
+    J_i[:, 6:9, 3:6] = CiT @ (-W - 0.5 * t2 * Gg_i)
+    J_i[:, 6:9, 6:9] = -CiT
+    J_j[:, 6:9, 3:6] = CiT @ E @ (W - 0.5 * t2 * Gg_j)
+    J_j[:, 6:9, 6:9] = CiT @ E
+    J_b[:, 6:9, :] = -pre.H_bias[:, 6:9, :]
+    return res, J_i, J_j, J_b

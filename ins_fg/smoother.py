@@ -1,0 +1,1027 @@
+"""The voyage smoother: raw IMU increments plus sparse aiding into the best trajectory.
+
+One state per node (every ``node_interval_s`` and at every fix), one GTSAM variable per node:
+
+``[dtheta_b (3), dr_e (3), dv_e (3) | accel bias state | gyro bias state | c_e (3), k (1)]``
+
+(the last block only when a log is used). Between nodes, an Earth-rate IMU preintegration factor
+(:mod:`factors.earth_imu`), the bias drift model (:mod:`factors.bias`) and a random walk of the
+water current and log scale factor. At nodes: the fixes (with lever arm and their own
+covariance), log speed, heading, height (sea level or depth gauge), zero velocity at the dock,
+under robust kernels (:mod:`factors.robust`).
+
+The factors are evaluated in Python, vectorised over the voyage, and handed to GTSAM as
+whitened ``JacobianFactor``s; GTSAM eliminates the sparse system (QR, in COLAMD order) and
+computes the marginal covariances. The Gauss-Newton loop with a backtracking line search runs in
+Python. That avoids the quadratic cost of Python factors inside GTSAM's C++ optimisers
+(DOMAIN.md section 7) and keeps the cost linear in the voyage length. Unknowns are scaled to
+their natural sizes before elimination, so the nav-grade normal equations stay well conditioned.
+
+``method = "fixed-lag"`` runs the same factors in a sliding window (:mod:`ins_fg.fixed_lag`).
+"""
+from __future__ import annotations
+
+import time
+import tracemalloc
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from factors import bias as fbias
+from factors import earth_imu as fimu
+from factors import measurements as fmeas
+from factors import robust as frobust
+
+from . import frames
+from .errors import InsFgError, LogError
+from .ins import strapdown
+from .io.mcap_log import VoyageLog
+from .rotations import exp_so3, log_so3
+from .units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
+
+
+VRW_FLOOR_UG_RTHZ = 3.0
+"""Smallest accelerometer white noise the smoother assumes, micro-g/sqrt(Hz). It also covers the
+factor's own model error: gravity is interpolated linearly between nodes, and 1 m of heave
+within a 10 s interval changes gravitation by about 3e-6 m/s^2 (3e-5 m/s over the interval)."""
+ARW_FLOOR_DEG_RTH = 1e-4
+"""Smallest gyro angle random walk the smoother assumes, deg/sqrt(h)."""
+LOG_SCALE_RW_RTS = 1e-7
+"""Random-walk density of the log scale-factor error, 1/sqrt(s) (30 ppm in 24 h)."""
+
+
+class SmootherError(InsFgError):
+    """The smoother cannot run on this input (names what is wrong)."""
+
+
+# ----------------------------------------------------------------------------- configuration
+@dataclass
+class SmootherConfig:
+    """Smoother settings, in the units of their names (TOML section ``[smoother]``).
+
+    IMU noise and bias-model fields left as ``None`` are taken from the log's own scenario when
+    the log was simulated (metadata ``ins_fg.run``), otherwise from the ``nav_rlg`` grade.
+    """
+
+    method: str = "batch"
+    node_interval_s: float = 10.0
+    supersample_hz: float = 10.0
+    fixes_every_s: float | None = None
+    max_iterations: int = 25
+    # IMU noise and bias drift
+    arw_deg_rth: float | None = None
+    vrw_ug_rthz: float | None = None
+    gyro_bias_model: str | None = None
+    gyro_bias_sigma_degph: float | None = None
+    gyro_markov_sigma_degph: float | None = None
+    gyro_markov_tau_h: float | None = None
+    gyro_rrw_degph_rth: float | None = None
+    accel_bias_model: str | None = None
+    accel_bias_sigma_ug: float | None = None
+    accel_markov_sigma_ug: float | None = None
+    accel_markov_tau_h: float | None = None
+    accel_rrw_ug_rth: float | None = None
+    # initial state prior (about the INS's own initial output, or the alignment)
+    init: str = "log"
+    init_pos_sigma_m: float = 50.0
+    init_vel_sigma_mps: float = 0.5
+    init_level_sigma_deg: float = 0.05
+    init_heading_sigma_deg: float = 0.5
+    # fixes
+    lever_arm_b_m: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    robust: str = "cauchy"
+    robust_k: float = 3.0
+    reject_probability: float = 0.9999
+    coarse_gate_m: float = 5000.0
+    # other aiding
+    use_log: bool = True
+    use_heading: bool = True
+    height_sigma_m: float = 1.0
+    current_sigma_mps: float = 1.0
+    current_rw_mps_rth: float = 0.05
+    log_scale_sigma_ppm: float = 10000.0
+    dock_s: float = 0.0
+    zupt_sigma_mps: float = 0.005
+    # IMU data gaps
+    gap_rate_sigma_dps: float = 1.0
+    gap_accel_sigma_mps2: float = 0.5
+    # fixed lag
+    window_s: float = 7200.0
+    lag_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        if self.method not in ("batch", "fixed-lag"):
+            raise SmootherError(f"smoother.method = {self.method!r}: expected 'batch' or 'fixed-lag'")
+        for k in ("node_interval_s", "supersample_hz", "robust_k", "window_s", "lag_s", "height_sigma_m",
+                  "zupt_sigma_mps", "init_pos_sigma_m", "init_vel_sigma_mps", "init_level_sigma_deg",
+                  "init_heading_sigma_deg"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise SmootherError(f"smoother.{k} = {v!r}: expected a positive number")
+        if self.robust not in frobust.KERNELS:
+            raise SmootherError(f"smoother.robust = {self.robust!r}: expected one of {', '.join(frobust.KERNELS)}")
+        if self.init not in ("log", "gyrocompass"):
+            raise SmootherError(f"smoother.init = {self.init!r}: expected 'log' or 'gyrocompass'")
+        if self.lag_s >= self.window_s:
+            raise SmootherError("smoother.lag_s must be shorter than smoother.window_s")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SmootherConfig":
+        """From a ``[smoother]`` table; unknown keys are refused by name."""
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            import difflib
+
+            hint = difflib.get_close_matches(bad[0], names, n=1)
+            raise SmootherError(f"unknown key smoother.{bad[0]}" + (f" (did you mean {hint[0]}?)" if hint else ""))
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path: str) -> "SmootherConfig":
+        """From a TOML file with a ``[smoother]`` section (or top-level keys)."""
+        import tomllib
+
+        try:
+            with open(path, "rb") as f:
+                d = tomllib.load(f)
+        except tomllib.TOMLDecodeError as e:
+            raise SmootherError(f"{path}: {e}") from None
+        return cls.from_dict(d.get("smoother", d))
+
+
+def _fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConfig, str]:
+    """Fill unset IMU-noise fields from the log's scenario (or the nav_rlg grade)."""
+    import tomllib
+
+    from .sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
+
+    src = "nav_rlg grade (the log has no scenario)"
+    gy, ac = dict(GYRO_PRESETS["nav_rlg"]), dict(ACCEL_PRESETS["nav_rlg"])
+    run = log.metadata.get("ins_fg.run")
+    if run and "scenario_toml" in run:
+        sc = tomllib.loads(run["scenario_toml"])
+        gy, ac = sc.get("gyro", gy), sc.get("accel", ac)
+        src = "the log's scenario"
+    c = SmootherConfig(**asdict(cfg))
+
+    def put(name, value):
+        if getattr(c, name) is None:
+            setattr(c, name, value)
+
+    put("arw_deg_rth", max(gy.get("arw_deg_rth", 0.0), gy.get("dither_arw_deg_rth", 0.0), ARW_FLOOR_DEG_RTH))
+    put("vrw_ug_rthz", max(ac.get("vrw_ug_rthz", 0.0), VRW_FLOOR_UG_RTHZ))
+    for s, d, unit, floor in (("gyro", gy, "degph", 1e-4), ("accel", ac, "ug", 1.0)):
+        sig = float(np.hypot(d.get(f"bias_sigma_{unit}", 0.0), np.max(np.abs(d.get(f"bias_{unit}", [0.0]))))) \
+            if f"bias_{unit}" in d else d.get(f"bias_sigma_{unit}", 0.0)
+        put(f"{s}_bias_sigma_{unit}", max(sig, floor))
+        put(f"{s}_markov_sigma_{unit}", d.get(f"markov_sigma_{unit}", 0.0))
+        put(f"{s}_markov_tau_h", d.get("markov_tau_h", 1.0))
+        rrw_key = "rrw_degph_rth" if s == "gyro" else "rrw_ug_rth"
+        put(f"{s}_rrw_{unit}_rth", d.get(rrw_key, 0.0))
+        put(f"{s}_bias_model", "constant_markov" if getattr(c, f"{s}_markov_sigma_{unit}") > 0 else "random_walk")
+    return c, src
+
+
+def _bias_processes(c: SmootherConfig) -> tuple[fbias.BiasProcess, fbias.BiasProcess]:
+    try:
+        acc = fbias.BiasProcess(c.accel_bias_model, c.accel_bias_sigma_ug * MICRO_G, c.accel_markov_sigma_ug * MICRO_G,
+                                c.accel_markov_tau_h * HOUR, c.accel_rrw_ug_rth * MICRO_G / 60.0)
+        gyr = fbias.BiasProcess(c.gyro_bias_model, c.gyro_bias_sigma_degph * DEG_PER_H,
+                                c.gyro_markov_sigma_degph * DEG_PER_H, c.gyro_markov_tau_h * HOUR,
+                                c.gyro_rrw_degph_rth * DEG_PER_H / 60.0)
+    except ValueError as e:
+        raise SmootherError(f"smoother bias model: {e}") from None
+    return acc, gyr
+
+
+# ----------------------------------------------------------------------------- solution
+@dataclass
+class Solution:
+    """A smoothed voyage: node states, their marginal sigmas, the IMU errors, and a summary.
+
+    Attributes
+    ----------
+    t_s : (n,) node times since the start of the log, s.
+    r_e_m, v_e_mps : (n, 3) ECEF position (m) and velocity (m/s).
+    C_eb : (n, 3, 3) body-to-ECEF attitude.
+    pos_sigma_ned_m : (n, 3) marginal 1-sigma of position, NED, m.
+    vel_sigma_ned_mps : (n, 3) marginal 1-sigma of velocity, NED, m/s.
+    rpy_sigma_deg : (n, 3) marginal 1-sigma of roll, pitch, heading, deg.
+    gyro_bias_degph, gyro_bias_sigma_degph : (n, 3) gyro bias and sigma, deg/h.
+    accel_bias_ug, accel_bias_sigma_ug : (n, 3) accelerometer bias and sigma, micro-g.
+    current_ned_mps, current_sigma_ned_mps : (n, 2) or None, water current N, E, m/s.
+    log_scale_ppm, log_scale_sigma_ppm : (n,) or None, log scale-factor error, ppm.
+    fixes : dict, the fixes the smoother saw, with ``used`` flags.
+    summary : dict, see :func:`smooth`.
+    start_ns : int, the log's start time (Unix ns).
+    """
+
+    t_s: NDArray
+    r_e_m: NDArray
+    v_e_mps: NDArray
+    C_eb: NDArray
+    pos_sigma_ned_m: NDArray
+    vel_sigma_ned_mps: NDArray
+    rpy_sigma_deg: NDArray
+    gyro_bias_degph: NDArray
+    gyro_bias_sigma_degph: NDArray
+    accel_bias_ug: NDArray
+    accel_bias_sigma_ug: NDArray
+    current_ned_mps: NDArray | None
+    current_sigma_ned_mps: NDArray | None
+    log_scale_ppm: NDArray | None
+    log_scale_sigma_ppm: NDArray | None
+    summary: dict
+    start_ns: int = 0
+
+    def geodetic(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        """lat_deg, lon_deg, height_m, vel_ned_mps (n, 3), rpy_deg (n, 3), heading in [0, 360)."""
+        lat, lon, h = frames.lla_from_ecef(self.r_e_m)
+        C_en = frames.C_en(lat, lon)
+        v_n = np.einsum("nji,nj->ni", C_en, self.v_e_mps)
+        rpy = frames.rpy_from_C_nb(np.swapaxes(C_en, -1, -2) @ self.C_eb) / DEG
+        rpy[:, 2] %= 360.0
+        return lat / DEG, lon / DEG, h, v_n, rpy
+
+    def to_mcap(self, path: str) -> None:
+        """Write ``/solution/nav``, ``/solution/imu_errors``, ``/solution/fix`` (atomically)."""
+        from .solution_io import write_solution
+
+        write_solution(self, path)
+
+
+# ----------------------------------------------------------------------------- data preparation
+@dataclass
+class _Problem:
+    t0_ns: int
+    node_n: NDArray          # (N,) samples consumed at each node
+    node_t: NDArray          # (N,) node times, s
+    pre: fimu.Preintegrated  # N - 1 factors
+    acc_proc: fbias.BiasProcess
+    gyr_proc: fbias.BiasProcess
+    use_aux: bool
+    fixes: dict              # arrays for the fixes attached to nodes
+    logm: dict | None
+    headm: dict | None
+    heightm: dict
+    zupt_nodes: NDArray
+    x0: dict                 # initial-state prior mean
+    prior_sigma_nav: NDArray
+    gaps: list
+    rejected: list
+    counts: dict
+    warnings: list
+
+
+def _check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
+    t, th, dv = log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps
+    if t is None or len(t) < 2:
+        raise SmootherError(f"{log.path}: no /imu samples (need raw IMU increments to smooth)")
+    bad = ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
+    d = np.diff(t)
+    if (d <= 0).any():
+        i = int(np.argmax(d <= 0)) + 1
+        what = "repeats the previous time stamp" if d[i - 1] == 0 else "goes backwards in time"
+        raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s {what} "
+                            f"(previous {t[i - 1] / 1e9:.6f} s)")
+    dt_nom = float(np.median(d))
+    gap_idx = np.nonzero(d > 1.5 * dt_nom)[0] + 1
+    gaps = [{"t_s": float(t[i - 1] / 1e9), "duration_s": float((t[i] - t[i - 1] - dt_nom) / 1e9), "sample": int(i)}
+            for i in gap_idx]
+    return t, th, dv, dt_nom, gaps
+
+
+def _initial_state(log: VoyageLog, cfg: SmootherConfig, dth, dv, dt_nom_s, fix_first) -> dict:
+    nav = log.nav.get("/ins/nav")
+    if cfg.init == "log" and nav is not None and len(nav):
+        lat, lon, h = nav.lat_deg[0] * DEG, nav.lon_deg[0] * DEG, nav.height_m[0]
+        C_en = frames.C_en(lat, lon)
+        r = frames.ecef_from_lla(lat, lon, h)
+        v = C_en @ nav.vel_ned_mps[0]
+        C = C_en @ frames.C_nb_from_rpy(*(nav.rpy_deg[0] * DEG))
+        return {"C": C, "r": r, "v": v, "source": "/ins/nav at the start"}
+    # gyrocompass: mean specific force and rate over the stationary start
+    if fix_first is None:
+        raise SmootherError("no initial position: the log has no /ins/nav and no fix")
+    span = cfg.dock_s if cfg.dock_s > 0 else 60.0
+    m = max(1, min(len(dth), int(round(span / dt_nom_s))))
+    f_b = dv[:m].sum(axis=0) / (m * dt_nom_s)
+    w_b = dth[:m].sum(axis=0) / (m * dt_nom_s)
+    lat, lon, h = fix_first
+    down = -f_b / np.linalg.norm(f_b)
+    east = np.cross(down, w_b)
+    east /= np.linalg.norm(east)
+    north = np.cross(east, down)
+    C_bn = np.stack([north, east, down])  # rows: nav axes in body coordinates
+    C_en = frames.C_en(lat, lon)
+    return {"C": C_en @ C_bn.T, "r": frames.ecef_from_lla(lat, lon, h), "v": np.zeros(3),
+            "source": f"gyrocompass over the first {m * dt_nom_s:.0f} s"}
+
+
+def _nearest(t_meas_s: NDArray, node_t_s: NDArray, tol_s: float) -> tuple[NDArray, NDArray]:
+    """For each node, the index of the nearest measurement within ``tol_s`` (and a mask)."""
+    if len(t_meas_s) == 0:
+        return np.zeros(len(node_t_s), int), np.zeros(len(node_t_s), bool)
+    j = np.clip(np.searchsorted(t_meas_s, node_t_s), 1, len(t_meas_s) - 1) if len(t_meas_s) > 1 else np.zeros(len(node_t_s), int)
+    if len(t_meas_s) > 1:
+        left = np.abs(t_meas_s[j - 1] - node_t_s) <= np.abs(t_meas_s[j] - node_t_s)
+        j = np.where(left, j - 1, j)
+    ok = np.abs(t_meas_s[j] - node_t_s) <= tol_s
+    return j, ok
+
+
+def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
+    """Validate the log, place the nodes, preintegrate, attach measurements (no optimisation)."""
+    t, th, dv, dt_nom_ns, gaps = _check_imu(log)
+    nav = log.nav.get("/ins/nav")
+    if cfg.init == "log" and nav is not None and len(nav):
+        # the smoother starts where the INS's own output starts: that is the state it knows
+        keep = t > round(nav.t_s[0] * 1e9) + 1
+        if keep.sum() < 2:
+            raise SmootherError(f"{log.path}: no /imu samples after the first /ins/nav record")
+        t, th, dv = t[keep], th[keep], dv[keep]
+        gaps = [dict(g, sample=g["sample"] - int((~keep).sum())) for g in gaps if g["sample"] - int((~keep).sum()) > 0]
+    dt_nom = dt_nom_ns / 1e9
+    warnings: list[str] = list(log.warnings)
+    rejected: list[dict] = []
+    counts: dict[str, dict] = {}
+    t0_ns = int(round(nav.t_s[0] * 1e9)) if (cfg.init == "log" and nav is not None and len(nav)) else int(t[0] - dt_nom_ns)
+    n_samp = len(t)
+    # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
+    dth, dvv = th.astype(float).copy(), dv.astype(float).copy()
+    for g in gaps:
+        i = g["sample"]
+        fac = (t[i] - t[i - 1]) / dt_nom_ns
+        dth[i] *= fac
+        dvv[i] *= fac
+    for g in gaps:
+        warnings.append(f"/imu gap of {g['duration_s']:.3f} s after t = {g['t_s']:.3f} s: bridged by holding the "
+                        f"last rate, with extra process noise")
+
+    # fixes: validity and thinning
+    fx = log.fixes
+    fix_t = np.zeros(0)
+    fix_keep = np.zeros(0, bool)
+    if fx is None or len(fx["t_s"]) == 0:
+        warnings.append("the log has no fixes: the solution is free-inertial")
+        counts["/fix"] = {"used": 0, "rejected": 0}
+    else:
+        fix_t = np.asarray(fx["t_s"], float)
+        cov = fx["cov_enu_m2"]
+        diag = np.diagonal(cov, axis1=1, axis2=2)
+        finite = np.isfinite(fx["lat_deg"]) & np.isfinite(fx["lon_deg"]) & np.isfinite(fx["height_m"]) & \
+            np.isfinite(cov).all(axis=(1, 2))
+        pos = finite & (diag[:, :2] > 0).all(axis=1)
+        inside = (fix_t >= t0_ns / 1e9 - 1e-9) & (fix_t <= t[-1] / 1e9 + 1e-9)
+        fix_keep = pos & inside
+        for i in np.nonzero(~fix_keep)[0]:
+            reason = ("non-finite position or covariance" if not finite[i] else
+                      "zero or negative sigma" if not pos[i] else "outside the IMU record")
+            rejected.append({"topic": "/fix", "t_s": float(fix_t[i]), "reason": reason})
+        if cfg.fixes_every_s:
+            last = -np.inf
+            for i in np.nonzero(fix_keep)[0]:
+                if fix_t[i] < last + cfg.fixes_every_s - 1e-6:
+                    fix_keep[i] = False
+                else:
+                    last = fix_t[i]
+        # a fix with a vertical sigma of zero or below keeps its horizontal part only
+    # nodes: a regular grid, plus every kept fix, snapped to IMU sample ends
+    t_end_s = t / 1e9
+    grid = np.arange(t0_ns / 1e9, t_end_s[-1] + 1e-9, cfg.node_interval_s)
+    extra = fix_t[fix_keep] if len(fix_t) else np.zeros(0)
+    want = np.unique(np.r_[grid, extra, t_end_s[-1]])
+    n_at = np.searchsorted(t_end_s, want - 0.5 * dt_nom, side="left") + 1  # samples consumed
+    n_at = np.where(want <= t0_ns / 1e9 + 0.5 * dt_nom, 0, np.clip(n_at, 0, n_samp))
+    node_n = np.unique(n_at)
+    node_t = np.where(node_n == 0, t0_ns, t[np.maximum(node_n - 1, 0)]) / 1e9
+    N = len(node_n)
+    if N < 2:
+        raise SmootherError(f"{log.path}: the IMU record is too short to smooth")
+
+    # super-samples inside each node interval
+    M = max(1, int(round(1.0 / (cfg.supersample_hz * dt_nom))))
+    starts, ends, fac_of = [], [], []
+    for k in range(N - 1):
+        a, b = node_n[k], node_n[k + 1]
+        s = np.arange(a, b, M)
+        starts.append(s)
+        ends.append(np.minimum(s + M, b))
+        fac_of.append(np.full(len(s), k))
+    starts, ends, fac_of = np.concatenate(starts), np.concatenate(ends), np.concatenate(fac_of)
+    ss_th, ss_dv = fimu.supersample(dth, dvv, starts, ends)
+    t_begin = np.where(starts > 0, t[np.maximum(starts - 1, 0)], t0_ns)
+    ss_dt = (t[ends - 1] - t_begin) / 1e9
+    noise = fimu.ImuNoise(cfg.arw_deg_rth * DEG_PER_RTH, cfg.vrw_ug_rthz * UG_PER_RTHZ)
+    pre = fimu.preintegrate(ss_th, ss_dv, ss_dt, fac_of, N - 1, noise)
+    for g in gaps:
+        k = int(np.searchsorted(node_n, g["sample"], side="right") - 1)
+        pre.inflate(k, cfg.gap_rate_sigma_dps * DEG, cfg.gap_accel_sigma_mps2)
+        g["factor"] = k
+
+    acc_proc, gyr_proc = _bias_processes(cfg)
+    fix_first = None
+    if fix_keep.any():
+        i = int(np.argmax(fix_keep))
+        fix_first = (fx["lat_deg"][i] * DEG, fx["lon_deg"][i] * DEG, fx["height_m"][i])
+    x0 = _initial_state(log, cfg, th, dv, dt_nom, fix_first)
+
+    # fixes attached to their nodes
+    fixes = {"node": np.zeros(0, int), "idx": np.zeros(0, int)}
+    if len(fix_t):
+        ki = np.nonzero(fix_keep)[0]
+        node_of = np.searchsorted(node_t, fix_t[ki] - 0.5 * dt_nom)
+        node_of = np.clip(node_of, 0, N - 1)
+        lat, lon, h = fx["lat_deg"][ki] * DEG, fx["lon_deg"][ki] * DEG, fx["height_m"][ki]
+        cov = fx["cov_enu_m2"][ki].copy()
+        # no usable vertical sigma: horizontal fix only (a huge vertical sigma)
+        vz = ~(cov[:, 2, 2] > 0) | ~np.isfinite(cov[:, 2, 2])
+        cov[vz, 2, :] = 0.0
+        cov[vz, :, 2] = 0.0
+        cov[vz, 2, 2] = 1e12
+        fixes = {"node": node_of, "idx": ki, "lat": lat, "lon": lon, "h": h, "r_e": frames.ecef_from_lla(lat, lon, h),
+                 "cov": cov, "t_s": fix_t[ki], "all_t_s": fix_t, "all_lat": fx["lat_deg"], "all_lon": fx["lon_deg"],
+                 "all_h": fx["height_m"], "all_cov": fx["cov_enu_m2"], "all_kind": fx.get("kind")}
+    else:
+        fixes.update({"t_s": np.zeros(0), "all_t_s": np.zeros(0)})
+    n_thinned = int((~fix_keep).sum() - len([r for r in rejected if r["topic"] == "/fix"])) if len(fix_t) else 0
+
+    # log speed, heading, height at nodes
+    logm = headm = None
+    tol = max(0.5, 0.6 * dt_nom)
+    recs = log.json_topics.get("/log") if cfg.use_log else None
+    use_aux = bool(recs)
+    if recs:
+        lt = np.array([r["t_s"] for r in recs], float)
+        fwd = np.array([r["vel_fwd_mps"] if r["vel_fwd_mps"] is not None else np.nan for r in recs], float)
+        stb = np.array([r.get("vel_stbd_mps") if r.get("vel_stbd_mps") is not None else np.nan for r in recs], float)
+        sig = np.array([r.get("sigma_mps", 0.05) for r in recs], float)
+        kind = recs[0].get("kind", "em")
+        j, ok = _nearest(lt, node_t, tol)
+        nodes, axes, meas, sg = [], [], [], []
+        for ax, arr in ((0, fwd), (1, stb)):
+            good = ok & np.isfinite(arr[j]) & (sig[j] > 0)
+            nodes.append(np.nonzero(good)[0])
+            axes.append(np.full(good.sum(), ax))
+            meas.append(arr[j][good])
+            sg.append(sig[j][good])
+        logm = {"node": np.concatenate(nodes), "axis": np.concatenate(axes), "z": np.concatenate(meas),
+                "sigma": np.concatenate(sg), "through_water": kind == "em", "t_s": node_t[np.concatenate(nodes)]}
+        bad = ~(np.isfinite(fwd) & (sig > 0))
+        for i in np.nonzero(bad)[0][:1000]:
+            rejected.append({"topic": "/log", "t_s": float(lt[i]), "reason": "non-finite speed or non-positive sigma"})
+    recs = log.json_topics.get("/heading") if cfg.use_heading else None
+    if recs:
+        ht = np.array([r["t_s"] for r in recs], float)
+        hd = np.array([r["heading_deg"] for r in recs], float) * DEG
+        hs = np.array([r.get("sigma_deg", 0.1) for r in recs], float) * DEG
+        j, ok = _nearest(ht, node_t, tol)
+        good = ok & np.isfinite(hd[j]) & (hs[j] > 0)
+        headm = {"node": np.nonzero(good)[0], "z": hd[j][good], "sigma": hs[j][good], "t_s": node_t[good]}
+    recs = log.json_topics.get("/depth")
+    if recs:
+        dt_ = np.array([r["t_s"] for r in recs], float)
+        dd = np.array([r["depth_m"] for r in recs], float)
+        ds = np.array([r.get("sigma_m", 0.1) for r in recs], float)
+        j, ok = _nearest(dt_, node_t, tol)
+        good = ok & np.isfinite(dd[j]) & (ds[j] > 0)
+        heightm = {"node": np.nonzero(good)[0], "z": -dd[j][good], "sigma": ds[j][good], "topic": "/depth"}
+    else:
+        heightm = {"node": np.arange(N), "z": np.zeros(N), "sigma": np.full(N, cfg.height_sigma_m), "topic": "sea_level"}
+    zupt = np.nonzero(node_t - t0_ns / 1e9 <= cfg.dock_s + 1e-9)[0] if cfg.dock_s > 0 else np.zeros(0, int)
+    prior = np.r_[np.full(2, cfg.init_level_sigma_deg * DEG), cfg.init_heading_sigma_deg * DEG,
+                  np.full(3, cfg.init_pos_sigma_m), np.full(3, cfg.init_vel_sigma_mps)]
+    p = _Problem(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
+                 prior, gaps, rejected, counts, warnings)
+    p.counts["_fix_thinned"] = n_thinned
+    p.counts["_dth"], p.counts["_dv"], p.counts["_t"], p.counts["_dt_nom"] = dth, dvv, t, dt_nom
+    return p
+
+
+def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
+    """Dead-reckon the raw increments from the initial state, resetting position at the fixes.
+
+    Returns the node states ``C, r, v`` (the starting point of the optimisation) and, per fix,
+    its distance from the dead-reckoned position just before the reset, m.
+    """
+    dth, dvv, t, dt_nom = p.counts["_dth"], p.counts["_dv"], p.counts["_t"], p.counts["_dt_nom"]
+    x = strapdown.initial_state(p.x0["r"], p.x0["v"], p.x0["C"])
+    gains = np.array(strapdown.HeightAiding().gains())
+    N = len(p.node_n)
+    C = np.zeros((N, 3, 3))
+    r = np.zeros((N, 3))
+    v = np.zeros((N, 3))
+    C[0], r[0], v[0] = p.x0["C"], p.x0["r"], p.x0["v"]
+    n_samp = len(t)
+    fx = p.fixes
+    fix_sample = p.node_n[fx["node"]] - 1 if len(fx["node"]) else np.zeros(0, int)
+    h_ref_all = None
+    if p.heightm["topic"] == "/depth":
+        node_h = np.interp(np.arange(n_samp), p.node_n[p.heightm["node"]], p.heightm["z"]) if len(p.heightm["node"]) else np.zeros(n_samp)
+        h_ref_all = node_h
+    block = int(round(3600.0 / dt_nom))
+    dist = np.full(len(fix_sample), np.nan)
+    for k0 in range(0, n_samp, block):
+        k1 = min(k0 + block, n_samp)
+        sel = (fix_sample >= k0) & (fix_sample < k1)
+        h_ref = h_ref_all[k0:k1] if h_ref_all is not None else np.zeros(k1 - k0)
+        # distance of each fix from the dead reckoning, before its reset
+        oi, R, V, Cs, acc = strapdown.run_kernel(
+            x, dth[k0:k1], dvv[k0:k1], dt_nom, h_ref, gains, (fix_sample[sel] - k0).astype(np.int64),
+            fx["lat"][sel] if len(fix_sample) else np.zeros(0), fx["lon"][sel] if len(fix_sample) else np.zeros(0),
+            cfg.coarse_gate_m, 1, k0 + 1)
+        m = (p.node_n > k0) & (p.node_n <= k1)
+        ii = p.node_n[m] - 1 - k0
+        C[m], r[m], v[m] = Cs[ii], R[ii], V[ii]
+        if sel.any():
+            dist[np.nonzero(sel)[0]] = np.where(acc, 0.0, np.inf)
+    return {"C": C, "r": r, "v": v, "gate_ok": ~np.isinf(dist)}
+
+
+# ----------------------------------------------------------------------------- the graph
+class _Layout:
+    def __init__(self, p: _Problem) -> None:
+        self.ma, self.mg = p.acc_proc.dim, p.gyr_proc.dim
+        self.za = slice(9, 9 + self.ma)
+        self.zg = slice(9 + self.ma, 9 + self.ma + self.mg)
+        self.nz = self.ma + self.mg
+        self.aux = slice(9 + self.nz, 9 + self.nz + (fmeas.AUX_DIM if p.use_aux else 0))
+        self.D = 9 + self.nz + (fmeas.AUX_DIM if p.use_aux else 0)
+        s = np.ones(self.D)
+        s[0:3], s[3:6], s[6:9] = 1e-5, 1.0, 1e-2
+        s[self.za] = 1e-5
+        s[self.zg] = 1e-8
+        if p.use_aux:
+            s[self.aux] = [1e-2, 1e-2, 1e-2, 1e-4]
+        self.scale = s
+        self.H_b = np.zeros((6, self.nz))  # bias [accel, gyro] from z
+        self.H_b[0:3, 0:self.ma] = p.acc_proc.H
+        self.H_b[3:6, self.ma:] = p.gyr_proc.H
+
+
+@dataclass
+class _State:
+    C: NDArray
+    r: NDArray
+    v: NDArray
+    z: NDArray
+    aux: NDArray
+
+    def retract(self, d: NDArray, L: _Layout) -> "_State":
+        return _State(self.C @ exp_so3(d[:, 0:3]), self.r + d[:, 3:6], self.v + d[:, 6:9],
+                      self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux] if L.aux.stop > L.aux.start else self.aux)
+
+    def sub(self, a: int, b: int) -> "_State":
+        return _State(self.C[a:b], self.r[a:b], self.v[a:b], self.z[a:b], self.aux[a:b])
+
+
+def _blocks(p: _Problem, L: _Layout, x: _State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
+            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None):
+    """All whitened residual blocks of nodes ``[lo, hi)``: a list of (kind, keys, A-list, b) tuples,
+    vectorised: keys (n, k) node indices, A list of (n, rows, D), b (n, rows)."""
+    N = len(p.node_t) if hi is None else hi
+    out = []
+    # between-node factors among [lo, N)
+    i = np.arange(lo, N - 1)
+    if len(i):
+        pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
+                                 p.pre.cov[i], p.pre.bias_hat)
+        b6 = x.z[i] @ L.H_b.T
+        res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
+        W = np.linalg.inv(np.linalg.cholesky(pre.cov))
+        n = len(i)
+        R_ = 9 + L.nz + (fmeas.AUX_DIM if p.use_aux else 0)
+        Ai = np.zeros((n, R_, L.D))
+        Aj = np.zeros((n, R_, L.D))
+        bb = np.zeros((n, R_))
+        Ai[:, 0:9, 0:9] = W @ Ji
+        Ai[:, 0:9, 9:9 + L.nz] = W @ Jb @ L.H_b
+        Aj[:, 0:9, 0:9] = W @ Jj
+        bb[:, 0:9] = np.einsum("nij,nj->ni", W, res)
+        dt = pre.dt_s
+        za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
+        za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
+        ra, dia, dja = fbias.bias_residuals(p.acc_proc, za_i, za_j, dt)
+        rg, dig, djg = fbias.bias_residuals(p.gyr_proc, zg_i, zg_j, dt)
+        rz = np.hstack([ra, rg])
+        di, dj = np.hstack([dia, dig]), np.hstack([dja, djg])
+        idx = np.arange(L.nz)
+        Ai[:, 9 + idx, 9 + idx] = di
+        Aj[:, 9 + idx, 9 + idx] = dj
+        bb[:, 9:9 + L.nz] = rz
+        if p.use_aux:
+            q = np.r_[np.full(3, p.cfg.current_rw_mps_rth / 60.0), LOG_SCALE_RW_RTS]
+            sq = q[None, :] * np.sqrt(dt)[:, None]
+            ra_ = (x.aux[i + 1] - x.aux[i]) / sq
+            r0 = 9 + L.nz
+            ax = np.arange(fmeas.AUX_DIM)
+            Ai[:, r0 + ax, L.aux.start + ax] = -1.0 / sq
+            Aj[:, r0 + ax, L.aux.start + ax] = 1.0 / sq
+            bb[:, r0:] = ra_
+        out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
+    nodes = np.arange(lo, N)
+    # prior on the first node (batch) or the marginal from the fixed-lag window
+    if lo == 0 and prior is None:
+        d = np.zeros((1, L.D))
+        d[0, 0:3] = log_so3(p.x0["C"].T @ x.C[0])
+        d[0, 3:6] = x.r[0] - p.x0["r"]
+        d[0, 6:9] = x.v[0] - p.x0["v"]
+        # attitude prior in level axes: roll/pitch (level) and heading sigma
+        lat, lon, _ = frames.lla_from_ecef(p.x0["r"])
+        C_nb = frames.C_en(lat, lon).T @ p.x0["C"]
+        sig = np.ones(L.D)
+        sig[0:9] = p.prior_sigma_nav
+        sig[9:9 + L.ma] = p.acc_proc.prior_sigma()
+        sig[9 + L.ma:9 + L.nz] = p.gyr_proc.prior_sigma()
+        d[0, 9:9 + L.nz] = x.z[0]
+        if p.use_aux:
+            sig[L.aux] = np.r_[np.full(3, p.cfg.current_sigma_mps), p.cfg.log_scale_sigma_ppm * PPM]
+            d[0, L.aux] = x.aux[0]
+        A = np.diag(1.0 / sig)[None].copy()
+        # rotation prior expressed in the nav frame: phi_n = C_nb dtheta_b
+        A[0, 0:3, 0:3] = (np.diag(1.0 / p.prior_sigma_nav[0:3]) @ C_nb)
+        d_w = A[0] @ d[0]
+        d_w[0:3] = np.diag(1.0 / p.prior_sigma_nav[0:3]) @ (C_nb @ d[0, 0:3])
+        out.append(("prior", np.array([[0]]), [A], d_w[None]))
+    elif prior is not None:
+        out.append(prior(x))
+    # height
+    hm = p.heightm
+    m = (hm["node"] >= lo) & (hm["node"] < N)
+    if m.any():
+        k = hm["node"][m]
+        res, J = fmeas.height(x.r[k], hm["z"][m], hm["sigma"][m])
+        out.append(("height", k[:, None], [_pad(J, L, 0)], res))
+    # fixes
+    fx = p.fixes
+    m = (fx["node"] >= lo) & (fx["node"] < N) & fix_active if len(fx["node"]) else np.zeros(0, bool)
+    if m.any():
+        k = fx["node"][m]
+        res, J = fmeas.position_fix(x.C[k], x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
+                                    np.asarray(p.cfg.lever_arm_b_m, float))
+        w = np.sqrt(fix_w[m])[:, None]
+        out.append(("fix", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+    hd = p.headm
+    if hd is not None:
+        m = (hd["node"] >= lo) & (hd["node"] < N)
+        if m.any():
+            k = hd["node"][m]
+            res, J = fmeas.heading(x.C[k], x.r[k], hd["z"][m], hd["sigma"][m])
+            w = np.sqrt(head_w[m])[:, None]
+            out.append(("heading", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+    lg = p.logm
+    if lg is not None:
+        m = (lg["node"] >= lo) & (lg["node"] < N)
+        if m.any():
+            k = lg["node"][m]
+            res, J, Ja = fmeas.log_speed(x.C[k], x.v[k], x.aux[k], lg["z"][m], lg["sigma"][m], lg["axis"][m],
+                                         lg["through_water"])
+            A = _pad(J, L, 0)
+            A[:, :, L.aux] = Ja
+            w = np.sqrt(log_w[m])[:, None]
+            out.append(("log", k[:, None], [A * w[:, :, None]], res * w))
+    if p.use_aux:
+        lat, lon, _ = frames.lla_from_ecef(x.r[nodes])
+        up = frames.up_ecef(lat, lon)
+        res = (np.sum(up * x.aux[nodes, 0:3], axis=1) / 1e-3)[:, None]
+        A = np.zeros((len(nodes), 1, L.D))
+        A[:, 0, L.aux.start:L.aux.start + 3] = up / 1e-3
+        out.append(("current_level", nodes[:, None], [A], res))
+    z = p.zupt_nodes[(p.zupt_nodes >= lo) & (p.zupt_nodes < N)]
+    if len(z):
+        res, J = fmeas.zero_velocity(x.v[z], p.cfg.zupt_sigma_mps)
+        out.append(("zupt", z[:, None], [_pad(J, L, 0)], res))
+    return out
+
+
+def _pad(J: NDArray, L: _Layout, col: int) -> NDArray:
+    A = np.zeros((J.shape[0], J.shape[1], L.D))
+    A[:, :, col:col + J.shape[2]] = J
+    return A
+
+
+def _cost(blocks) -> float:
+    return float(sum(0.5 * np.sum(b**2) for _, _, _, b in blocks))
+
+
+def _graph(blocks, L: _Layout, key0: int = 0):
+    import gtsam
+
+    g = gtsam.GaussianFactorGraph()
+    models = {}
+    s = L.scale
+    for _, keys, As, b in blocks:
+        rows = b.shape[1]
+        mdl = models.get(rows)
+        if mdl is None:
+            mdl = models[rows] = gtsam.noiseModel.Unit.Create(rows)
+        As_s = [A * s[None, None, :] for A in As]
+        # b = -residual: minimise |A d + r|
+        bneg = -b
+        if len(As) == 1:
+            A0 = As_s[0]
+            for n in range(len(keys)):
+                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), A0[n], bneg[n], mdl))
+        else:
+            A0, A1 = As_s
+            for n in range(len(keys)):
+                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), A0[n], int(keys[n, 1] - key0), A1[n], bneg[n], mdl))
+    return g
+
+
+def _solve(g, n_keys: int, L: _Layout) -> NDArray:
+    import gtsam
+
+    vv = g.optimize(gtsam.EliminateQR)
+    d = np.zeros((n_keys, L.D))
+    for k in range(n_keys):
+        d[k] = vv.at(k)
+    return d * L.scale[None, :]
+
+
+class _Weights:
+    """Robust (IRLS) weights of the fixes, heading and log measurements."""
+
+    def __init__(self, p: _Problem) -> None:
+        self.fix = np.ones(len(p.fixes["node"]))
+        self.head = np.ones(len(p.headm["node"])) if p.headm else np.zeros(0)
+        self.log = np.ones(len(p.logm["node"])) if p.logm else np.zeros(0)
+
+    def update(self, p: _Problem, x: _State, cfg: SmootherConfig, fix_active: NDArray) -> dict:
+        """Recompute the weights from the unweighted whitened residuals; return the residual norms."""
+        one = _Weights.__new__(_Weights)
+        one.fix, one.head, one.log = np.ones_like(self.fix), np.ones_like(self.head), np.ones_like(self.log)
+        norms = {}
+        for kind, keys, _, b in _blocks(p, _Layout(p), x, one.fix, one.head, one.log, np.ones(len(self.fix), bool)):
+            if kind in ("fix", "heading", "log"):
+                norms[kind] = np.linalg.norm(b, axis=1)
+        if "fix" in norms:
+            self.fix = frobust.weights(norms["fix"], cfg.robust, cfg.robust_k)
+        if "heading" in norms:
+            self.head = frobust.weights(norms["heading"], cfg.robust, cfg.robust_k)
+        if "log" in norms:
+            self.log = frobust.weights(norms["log"], cfg.robust, cfg.robust_k)
+        return norms
+
+
+def _optimise(p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, fix_active: NDArray, wts: _Weights,
+              robust: bool, max_it: int, stats: dict) -> _State:
+    N = len(p.node_t)
+    for it in range(max_it):
+        if robust:
+            wts.update(p, x, cfg, fix_active)
+        t0 = time.perf_counter()
+        blocks = _blocks(p, L, x, wts.fix, wts.head, wts.log, fix_active)
+        c0 = _cost(blocks)
+        t1 = time.perf_counter()
+        g = _graph(blocks, L)
+        t2 = time.perf_counter()
+        d = _solve(g, N, L)
+        t3 = time.perf_counter()
+        stats["build_s"] += t1 - t0
+        stats["graph_s"] += t2 - t1
+        stats["solve_s"] += t3 - t2
+        stats["iterations"] += 1
+        step = 1.0
+        for _ in range(8):
+            xn = x.retract(step * d, L)
+            c1 = _cost(_blocks(p, L, xn, wts.fix, wts.head, wts.log, fix_active))
+            if c1 <= c0 * (1 + 1e-12):
+                break
+            step *= 0.5
+        else:
+            stats["warnings"].append(f"iteration {stats['iterations']}: no decrease along the Gauss-Newton step")
+            break
+        x = xn
+        stats["cost"] = c1
+        dmax = np.max(np.abs(step * d / L.scale[None, :]))
+        if dmax < 1e-3 or (c0 - c1) <= 1e-10 * max(c0, 1.0):
+            break
+    return x
+
+
+def _marginals(p: _Problem, L: _Layout, x: _State, wts: _Weights, fix_active: NDArray) -> NDArray:
+    """Marginal covariance of every node, from a QR-eliminated Bayes tree (square-root form,
+    so the nav-grade condition numbers are not squared)."""
+    N = len(p.node_t)
+    g = _graph(_blocks(p, L, x, wts.fix, wts.head, wts.log, fix_active), L)
+    return _node_covariances(g, range(N), L)
+
+
+def _node_covariances(g, keys, L: _Layout, key0: int = 0) -> NDArray:
+    import gtsam
+    from scipy.linalg import solve_triangular
+
+    bt = g.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
+    keys = list(keys)
+    cov = np.zeros((len(keys), L.D, L.D))
+    I = np.eye(L.D)
+    for n, k in enumerate(keys):
+        R = bt.marginalFactor(k - key0, gtsam.EliminateQR).R()
+        Ri = solve_triangular(R, I, lower=False)
+        cov[n] = Ri @ Ri.T
+    return cov * L.scale[None, :, None] * L.scale[None, None, :]
+
+
+# ----------------------------------------------------------------------------- entry point
+def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Solution:
+    """Smooth a strapdown voyage log.
+
+    Parameters
+    ----------
+    log : VoyageLog or str
+        The log (:func:`ins_fg.read_log`) or its path. It must hold raw ``/imu`` increments;
+        ``/fix``, ``/log``, ``/heading``, ``/depth`` are used when present.
+    config : SmootherConfig, optional
+
+    Returns
+    -------
+    Solution
+        Node states with marginal sigmas, the estimated IMU errors, and ``summary``: node count,
+        iterations, final cost, runtime and peak memory, the time split, ``measurements``
+        (``{TOPIC: {"used", "rejected"}}``), ``rejected`` (``[{"topic", "t_s", "reason"}]``),
+        ``parameters`` (``{NAME: {"estimate", "sigma", "prior_sigma", "truth"}}``), warnings.
+    """
+    from .io.mcap_log import read_log
+
+    wall0 = time.perf_counter()
+    tracemalloc.start()
+    try:
+        if not isinstance(log, VoyageLog):
+            log = read_log(log)
+        cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
+        if cfg.method == "fixed-lag":
+            from .fixed_lag import smooth_fixed_lag
+
+            return smooth_fixed_lag(log, cfg, noise_src, wall0)
+        t_a = time.perf_counter()
+        p = prepare(log, cfg)
+        p.cfg = cfg
+        t_b = time.perf_counter()
+        L = _Layout(p)
+        x, fix_active, stats = start_state(p, cfg, L)
+        stats["preintegrate_s"] = t_b - t_a
+        wts = _Weights(p)
+        # stage 1: least squares on the fixes that agree with the dead reckoning
+        x = _optimise(p, L, x, cfg, fix_active, wts, False, cfg.max_iterations, stats)
+        # stage 2: every valid fix, under the robust kernel
+        fix_active = np.ones(len(p.fixes["node"]), bool)
+        if cfg.robust != "none" or not fix_active.all():
+            x = _optimise(p, L, x, cfg, fix_active, wts, cfg.robust != "none", cfg.max_iterations, stats)
+        t_c = time.perf_counter()
+        cov = _marginals(p, L, x, wts, fix_active)
+        stats["marginals_s"] = time.perf_counter() - t_c
+        sol = make_solution(p, L, x, cov, wts, cfg, log, stats, noise_src)
+    finally:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    sol.summary["runtime_s"] = time.perf_counter() - wall0
+    sol.summary["peak_traced_memory_mb"] = peak / 2**20
+    try:
+        import resource
+
+        sol.summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except ImportError:  # pragma: no cover
+        pass
+    return sol
+
+
+def start_state(p: _Problem, cfg: SmootherConfig, L: _Layout):
+    """The dead-reckoned starting point and the fixes it agrees with."""
+    g = initial_guess(p, cfg)
+    N = len(p.node_t)
+    z = np.zeros((N, L.nz))
+    aux = np.zeros((N, fmeas.AUX_DIM))
+    x = _State(g["C"], g["r"], g["v"], z, aux)
+    fix_active = g["gate_ok"].copy() if len(p.fixes["node"]) else np.zeros(0, bool)
+    stats = {"iterations": 0, "build_s": 0.0, "graph_s": 0.0, "solve_s": 0.0, "cost": np.nan, "warnings": []}
+    return x, fix_active, stats
+
+
+def _euler_jacobian(C_nb: NDArray) -> NDArray:
+    """d(roll, pitch, yaw) / d(phi_n), nav-frame small rotations, by central differences (n, 3, 3)."""
+    h = 1e-6
+    J = np.zeros((len(C_nb), 3, 3))
+    for c in range(3):
+        e = np.zeros(3)
+        e[c] = h
+        a = frames.rpy_from_C_nb(exp_so3(e) @ C_nb)
+        b = frames.rpy_from_C_nb(exp_so3(-e) @ C_nb)
+        d = (a - b + np.pi) % (2 * np.pi) - np.pi
+        J[:, :, c] = d / (2 * h)
+    return J
+
+
+def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: SmootherConfig, log: VoyageLog,
+                  stats: dict, noise_src: str) -> Solution:
+    """Assemble a :class:`Solution` (sigmas in NED and Euler angles, IMU errors, summary)."""
+    import json
+
+    from scipy.stats import chi2
+
+    lat, lon, _ = frames.lla_from_ecef(x.r)
+    C_en = frames.C_en(lat, lon)
+    C_ne = np.swapaxes(C_en, -1, -2)
+    P_r = C_ne @ cov[:, 3:6, 3:6] @ C_en
+    P_v = C_ne @ cov[:, 6:9, 6:9] @ C_en
+    C_nb = C_ne @ x.C
+    Jrpy = _euler_jacobian(C_nb) @ C_nb
+    P_a = Jrpy @ cov[:, 0:3, 0:3] @ np.swapaxes(Jrpy, -1, -2)
+    sd = lambda P: np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))  # noqa: E731
+    Hb = L.H_b
+    b6 = x.z @ Hb.T
+    Pz = cov[:, L.za.start:L.zg.stop, L.za.start:L.zg.stop]
+    Pb = Hb @ Pz @ Hb.T
+    sb = sd(Pb)
+    cur = cur_s = ks = kss = None
+    if p.use_aux:
+        c_n = np.einsum("nij,nj->ni", C_ne, x.aux[:, 0:3])
+        cur = c_n[:, :2]
+        Pc = C_ne @ cov[:, L.aux.start:L.aux.start + 3, L.aux.start:L.aux.start + 3] @ C_en
+        cur_s = sd(Pc)[:, :2]
+        ks = x.aux[:, 3] / PPM
+        kss = np.sqrt(np.maximum(cov[:, L.aux.stop - 1, L.aux.stop - 1], 0)) / PPM
+
+    # measurement bookkeeping and rejection by the final residuals
+    one = np.ones(len(p.fixes["node"]))
+    norms = {}
+    for kind, keys, _, b in _blocks(p, L, x, one, np.ones(len(wts.head)), np.ones(len(wts.log)),
+                                    np.ones(len(p.fixes["node"]), bool)):
+        if kind in ("fix", "heading", "log"):
+            norms[kind] = np.linalg.norm(b, axis=1)
+    rejected = list(p.rejected)
+    meas = {}
+    for kind, topic, dof, tt in (("fix", "/fix", 3, p.fixes.get("t_s", np.zeros(0))),
+                                 ("heading", "/heading", 1, p.headm["t_s"] if p.headm else np.zeros(0)),
+                                 ("log", "/log", 1, p.logm["t_s"] if p.logm else np.zeros(0))):
+        u = norms.get(kind, np.zeros(0))
+        thr = float(np.sqrt(chi2.ppf(cfg.reject_probability, dof)))
+        rej = u > thr
+        for i in np.nonzero(rej)[0]:
+            rejected.append({"topic": topic, "t_s": float(tt[i]),
+                             "reason": f"residual {u[i]:.1f} sigma exceeds {thr:.1f} ({cfg.robust} kernel)"})
+        pre_rej = sum(1 for r in p.rejected if r["topic"] == topic)
+        if kind == "fix" or len(u):
+            meas[topic] = {"used": int((~rej).sum()), "rejected": int(rej.sum() + pre_rej)}
+    if p.heightm["topic"] == "/depth":
+        meas["/depth"] = {"used": int(len(p.heightm["node"])), "rejected": 0}
+    if p.fixes.get("all_t_s") is not None and p.counts.get("_fix_thinned"):
+        meas["/fix"]["thinned"] = int(p.counts["_fix_thinned"])
+    meas["/imu"] = {"used": int(len(p.counts["_t"])), "rejected": 0, "gaps": len(p.gaps)}
+    rejected.sort(key=lambda r: (r["t_s"], r["topic"]))
+
+    # parameters against truth
+    truth = {}
+    run = log.metadata.get("ins_fg.run", {})
+    if "truth_parameters_json" in run:
+        truth = json.loads(run["truth_parameters_json"])
+    params = {}
+
+    def bias_truth(sensor: str, axis: int, scale: float):
+        try:
+            return float(np.asarray(truth[sensor]["ConstantBias"]["bias"])[axis]) / scale
+        except (KeyError, TypeError, IndexError):
+            return 0.0 if truth else None
+
+    for sensor, sl, proc, scale, unit in (("accel", L.za, p.acc_proc, MICRO_G, "ug"),
+                                          ("gyro", L.zg, p.gyr_proc, DEG_PER_H, "degph")):
+        for ax, name in enumerate("xyz"):
+            j = sl.start + ax  # the constant part (constant_markov) or the bias itself, at the first node
+            params[f"{sensor}_bias_{name}_{unit}"] = {
+                "estimate": float(x.z[0, j - 9] / scale), "sigma": float(np.sqrt(cov[0, j, j]) / scale),
+                "prior_sigma": float(proc.prior_sigma()[ax] / scale), "truth": bias_truth(sensor, ax, scale)}
+    if p.use_aux:
+        sc_toml = {}
+        if "scenario_toml" in run:
+            import tomllib
+
+            sc_toml = tomllib.loads(run["scenario_toml"]).get("log", {})
+        k_est = float(np.mean(ks))
+        params["log_scale_factor_ppm"] = {"estimate": k_est, "sigma": float(kss[len(kss) // 2]),
+                                          "prior_sigma": cfg.log_scale_sigma_ppm,
+                                          "truth": sc_toml.get("scale_factor_ppm") if sc_toml else None}
+        cur_truth = sc_toml.get("current_ned_mps") if sc_toml and sc_toml.get("kind", "em") == "em" else None
+        for a, nm in enumerate(("north", "east")):
+            params[f"current_{nm}_mps"] = {"estimate": float(np.mean(cur[:, a])), "sigma": float(cur_s[len(cur_s) // 2, a]),
+                                           "prior_sigma": cfg.current_sigma_mps,
+                                           "truth": float(cur_truth[a]) if cur_truth else None}
+    summary = {
+        "method": cfg.method, "nodes": int(len(p.node_t)), "node_interval_s": cfg.node_interval_s,
+        "iterations": int(stats["iterations"]), "final_cost": float(stats["cost"]),
+        "time_split_s": {k: float(stats.get(k, 0.0)) for k in ("preintegrate_s", "build_s", "graph_s", "solve_s", "marginals_s")},
+        "imu_noise_from": noise_src,
+        "initial_state_from": p.x0["source"],
+        "measurements": meas, "rejected": rejected,
+        "imu_gaps": [{k: g[k] for k in ("t_s", "duration_s")} for g in p.gaps],
+        "parameters": params, "warnings": p.warnings + stats["warnings"],
+        "config": {k: v for k, v in asdict(cfg).items()},
+    }
+    return Solution(p.node_t.copy(), x.r, x.v, x.C, sd(P_r), sd(P_v), sd(P_a) / DEG,
+                    b6[:, 3:6] / DEG_PER_H, sb[:, 3:6] / DEG_PER_H, b6[:, 0:3] / MICRO_G, sb[:, 0:3] / MICRO_G,
+                    cur, cur_s, ks, kss, summary, log.start_ns)

@@ -1,0 +1,54 @@
+"""Writing a smoothed solution to MCAP: ``/solution/nav``, ``/solution/imu_errors``, ``/solution/fix``.
+
+* ``/solution/nav``: ``ins_fg.NavSolution`` (the fields of ``/truth/nav``) plus
+  ``pos_sigma_ned_m`` [3] (m), ``vel_sigma_ned_mps`` [3] (m/s) and ``rpy_sigma_deg`` [3] (deg),
+  the marginal 1-sigma at each node.
+* ``/solution/imu_errors``: ``ins_fg.ImuErrors``: ``gyro_bias_degph`` [3],
+  ``gyro_bias_sigma_degph`` [3], ``accel_bias_ug`` [3], ``accel_bias_sigma_ug`` [3], and when a
+  log was used ``current_ned_mps`` [2], ``current_sigma_ned_mps`` [2], ``log_scale_ppm``,
+  ``log_scale_sigma_ppm``.
+* ``/solution/fix``: ``foxglove.LocationFix`` of the smoothed track with its ENU covariance, for
+  Foxglove's map panel.
+* metadata ``ins_fg.solution``: the summary as JSON.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .io.mcap_log import LogWriter
+
+
+def write_solution(sol, path) -> None:
+    """Write a :class:`ins_fg.smoother.Solution` to ``path`` atomically."""
+    t_ns = np.round(sol.t_s * 1e9).astype(np.int64)
+    lat, lon, h, v_n, rpy = sol.geodetic()
+    with LogWriter(path, sol.start_ns) as w:
+        w.write_nav("/solution/nav", t_ns, lat, lon, h, v_n, rpy,
+                    extra={"pos_sigma_ned_m": sol.pos_sigma_ned_m, "vel_sigma_ned_mps": sol.vel_sigma_ned_mps,
+                           "rpy_sigma_deg": sol.rpy_sigma_deg})
+        recs = []
+        for i in range(len(t_ns)):
+            r = {"t_s": float(sol.t_s[i]), "gyro_bias_degph": sol.gyro_bias_degph[i].tolist(),
+                 "gyro_bias_sigma_degph": sol.gyro_bias_sigma_degph[i].tolist(),
+                 "accel_bias_ug": sol.accel_bias_ug[i].tolist(), "accel_bias_sigma_ug": sol.accel_bias_sigma_ug[i].tolist()}
+            if sol.current_ned_mps is not None:
+                r.update({"current_ned_mps": sol.current_ned_mps[i].tolist(),
+                          "current_sigma_ned_mps": sol.current_sigma_ned_mps[i].tolist(),
+                          "log_scale_ppm": float(sol.log_scale_ppm[i]), "log_scale_sigma_ppm": float(sol.log_scale_sigma_ppm[i])})
+            recs.append(r)
+        w.write_json("/solution/imu_errors", "ins_fg.ImuErrors", t_ns, recs)
+        s = sol.pos_sigma_ned_m
+        cov = np.zeros((len(t_ns), 3, 3))
+        cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = s[:, 1] ** 2, s[:, 0] ** 2, s[:, 2] ** 2
+        w.write_fixes("/solution/fix", t_ns, lat, lon, h, cov, "solution")
+        w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js)})
+
+
+def _js(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
