@@ -52,6 +52,11 @@ NAV_DIM = 9
 OMEGA_E = np.array([0.0, 0.0, OMEGA_IE_RADPS])
 
 
+@numba.njit(cache=True, inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
 @numba.njit(cache=True)
 def _supersample_kernel(dth, dv, seg_start, seg_end):
     """Combine raw increments ``[seg_start[k], seg_end[k])`` into one rotation vector and one
@@ -59,40 +64,63 @@ def _supersample_kernel(dth, dv, seg_start, seg_end):
     n = len(seg_start)
     th_out = np.zeros((n, 3))
     v_out = np.zeros((n, 3))
+    C = np.empty((3, 3))
+    T = np.empty((3, 3))
     for k in range(n):
-        C = np.eye(3)
-        vs = np.zeros(3)
-        pth = np.zeros(3)
-        pv = np.zeros(3)
+        for r in range(3):
+            for c in range(3):
+                C[r, c] = 1.0 if r == c else 0.0
+        vs0 = vs1 = vs2 = 0.0
+        # the coning and sculling terms couple to the previous raw sample, if any
+        j = seg_start[k] - 1 if seg_start[k] > 0 else seg_start[k]
+        p0, p1, p2 = dth[j, 0], dth[j, 1], dth[j, 2]
+        q0, q1, q2 = dv[j, 0], dv[j, 1], dv[j, 2]
         for i in range(seg_start[k], seg_end[k]):
-            a = dth[i]
-            b = dv[i]
-            if i == seg_start[k]:
-                # the coning and sculling terms couple to the previous raw sample, if any
-                j = i - 1 if i > 0 else i
-                pth[:] = dth[j]
-                pv[:] = dv[j]
-            # sculling-corrected velocity increment in the frame at the start of sample i
-            sc = b + 0.5 * np.cross(a, b) + (np.cross(pth, b) + np.cross(pv, a)) / 12.0
-            vs += C @ sc
-            phi = a + np.cross(pth, a) / 12.0
-            th2 = phi @ phi
-            K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+            a0, a1, a2 = dth[i, 0], dth[i, 1], dth[i, 2]
+            b0, b1, b2 = dv[i, 0], dv[i, 1], dv[i, 2]
+            x0, x1, x2 = _cross(a0, a1, a2, b0, b1, b2)
+            y0, y1, y2 = _cross(p0, p1, p2, b0, b1, b2)
+            z0, z1, z2 = _cross(q0, q1, q2, a0, a1, a2)
+            s0 = b0 + 0.5 * x0 + (y0 + z0) / 12.0
+            s1 = b1 + 0.5 * x1 + (y1 + z1) / 12.0
+            s2 = b2 + 0.5 * x2 + (y2 + z2) / 12.0
+            vs0 += C[0, 0] * s0 + C[0, 1] * s1 + C[0, 2] * s2
+            vs1 += C[1, 0] * s0 + C[1, 1] * s1 + C[1, 2] * s2
+            vs2 += C[2, 0] * s0 + C[2, 1] * s1 + C[2, 2] * s2
+            c0, c1, c2 = _cross(p0, p1, p2, a0, a1, a2)
+            f0, f1, f2 = a0 + c0 / 12.0, a1 + c1 / 12.0, a2 + c2 / 12.0
+            th2 = f0 * f0 + f1 * f1 + f2 * f2
             if th2 < 1e-12:
                 ca, cb = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
             else:
                 t = np.sqrt(th2)
                 ca, cb = np.sin(t) / t, (1.0 - np.cos(t)) / th2
-            C = C @ (np.eye(3) + ca * K + cb * (K @ K))
-            pth[:] = a
-            pv[:] = b
-        # rotation vector of C
+            # E = I + ca K + cb K^2, K = [f]x
+            E00 = 1.0 - cb * (f1 * f1 + f2 * f2)
+            E11 = 1.0 - cb * (f0 * f0 + f2 * f2)
+            E22 = 1.0 - cb * (f0 * f0 + f1 * f1)
+            E01 = -ca * f2 + cb * f0 * f1
+            E10 = ca * f2 + cb * f0 * f1
+            E02 = ca * f1 + cb * f0 * f2
+            E20 = -ca * f1 + cb * f0 * f2
+            E12 = -ca * f0 + cb * f1 * f2
+            E21 = ca * f0 + cb * f1 * f2
+            for r in range(3):
+                T[r, 0] = C[r, 0] * E00 + C[r, 1] * E10 + C[r, 2] * E20
+                T[r, 1] = C[r, 0] * E01 + C[r, 1] * E11 + C[r, 2] * E21
+                T[r, 2] = C[r, 0] * E02 + C[r, 1] * E12 + C[r, 2] * E22
+            for r in range(3):
+                for c in range(3):
+                    C[r, c] = T[r, c]
+            p0, p1, p2 = a0, a1, a2
+            q0, q1, q2 = b0, b1, b2
         tr = min(max((C[0, 0] + C[1, 1] + C[2, 2] - 1.0) / 2.0, -1.0), 1.0)
-        ang = np.arccos(tr)
-        w = np.array([C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]])
-        s = 0.5 if ang < 1e-6 else ang / (2.0 * np.sin(ang))
-        th_out[k] = s * w
-        v_out[k] = vs
+        w0, w1, w2 = C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]
+        sn = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        ang = np.arctan2(sn, tr)
+        sc = 0.5 if sn < 1e-12 else ang / (2.0 * sn)
+        th_out[k, 0], th_out[k, 1], th_out[k, 2] = sc * w0, sc * w1, sc * w2
+        v_out[k, 0], v_out[k, 1], v_out[k, 2] = vs0, vs1, vs2
     return th_out, v_out
 
 

@@ -19,19 +19,24 @@ _ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
 def position_fix(C_eb: NDArray, r_e_m: NDArray, fix_r_e_m: NDArray, fix_lat_rad: NDArray, fix_lon_rad: NDArray,
-                 cov_enu_m2: NDArray, lever_arm_b_m: NDArray) -> tuple[NDArray, NDArray]:
+                 cov_enu_m2: NDArray, lever_arm_b_m: NDArray, v_e_mps: NDArray | None = None,
+                 dt_s: NDArray | None = None) -> tuple[NDArray, NDArray]:
     """Geodetic position fix of an antenna at ``lever_arm_b_m`` (body axes) from the IMU.
 
     The residual is the antenna position minus the fix, in the fix's NED frame, whitened with the
-    fix's own covariance (``cov_enu_m2``, as ``foxglove.LocationFix`` gives it).
+    fix's own covariance (``cov_enu_m2``, as ``foxglove.LocationFix`` gives it). A fix taken
+    ``dt_s`` after its node is compared with the node position moved on by ``v_e_mps * dt_s``.
     """
     C_ne = np.swapaxes(frames.C_en(fix_lat_rad, fix_lon_rad), -1, -2)
     cov_ned = _ENU_TO_NED @ cov_enu_m2 @ _ENU_TO_NED
     W = np.linalg.inv(np.linalg.cholesky(cov_ned))
     l_b = np.asarray(lever_arm_b_m, float)
     r_ant = r_e_m + np.einsum("nij,j->ni", C_eb, l_b)
-    res = np.einsum("nij,nj->ni", W @ C_ne, r_ant - fix_r_e_m)
     J = np.zeros((len(r_e_m), 3, 9))
+    if dt_s is not None:
+        r_ant = r_ant + v_e_mps * dt_s[:, None]
+        J[:, :, 6:9] = np.eye(3) * dt_s[:, None, None]
+    res = np.einsum("nij,nj->ni", W @ C_ne, r_ant - fix_r_e_m)
     J[:, :, 0:3] = -C_eb @ skew(l_b)
     J[:, :, 3:6] = np.eye(3)
     return res, W @ C_ne @ J

@@ -22,7 +22,6 @@ their natural sizes before elimination, so the nav-grade normal equations stay w
 from __future__ import annotations
 
 import time
-import tracemalloc
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -48,6 +47,9 @@ factor's own model error: gravity is interpolated linearly between nodes, and 1 
 within a 10 s interval changes gravitation by about 3e-6 m/s^2 (3e-5 m/s over the interval)."""
 ARW_FLOOR_DEG_RTH = 1e-4
 """Smallest gyro angle random walk the smoother assumes, deg/sqrt(h)."""
+STEP_TOL = 0.02
+"""Convergence: the largest step, in units of the state scales (1e-5 rad, 1 m, 1 cm/s, 1e-8 rad/s,
+1e-5 m/s^2, 1 cm/s, 1e-4), is below this."""
 LOG_SCALE_RW_RTS = 1e-7
 """Random-walk density of the log scale-factor error, 1/sqrt(s) (30 ppm in 24 h)."""
 
@@ -378,7 +380,8 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
         finite = np.isfinite(fx["lat_deg"]) & np.isfinite(fx["lon_deg"]) & np.isfinite(fx["height_m"]) & \
             np.isfinite(cov).all(axis=(1, 2))
         pos = finite & (diag[:, :2] > 0).all(axis=1)
-        inside = (fix_t >= t0_ns / 1e9 - 1e-9) & (fix_t <= t[-1] / 1e9 + 1e-9)
+        # a fix up to half a node interval before the first node attaches to it, moved by v dt
+        inside = (fix_t >= t0_ns / 1e9 - 0.5 * cfg.node_interval_s) & (fix_t <= t[-1] / 1e9 + 1e-9)
         fix_keep = pos & inside
         for i in np.nonzero(~fix_keep)[0]:
             reason = ("non-finite position or covariance" if not finite[i] else
@@ -395,7 +398,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     # nodes: a regular grid, plus every kept fix, snapped to IMU sample ends
     t_end_s = t / 1e9
     grid = np.arange(t0_ns / 1e9, t_end_s[-1] + 1e-9, cfg.node_interval_s)
-    extra = fix_t[fix_keep] if len(fix_t) else np.zeros(0)
+    extra = np.maximum(fix_t[fix_keep], t0_ns / 1e9) if len(fix_t) else np.zeros(0)
     want = np.unique(np.r_[grid, extra, t_end_s[-1]])
     n_at = np.searchsorted(t_end_s, want - 0.5 * dt_nom, side="left") + 1  # samples consumed
     n_at = np.where(want <= t0_ns / 1e9 + 0.5 * dt_nom, 0, np.clip(n_at, 0, n_samp))
@@ -445,7 +448,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
         cov[vz, 2, :] = 0.0
         cov[vz, :, 2] = 0.0
         cov[vz, 2, 2] = 1e12
-        fixes = {"node": node_of, "idx": ki, "lat": lat, "lon": lon, "h": h, "r_e": frames.ecef_from_lla(lat, lon, h),
+        fixes = {"node": node_of, "idx": ki, "dt_s": fix_t[ki] - node_t[node_of], "lat": lat, "lon": lon, "h": h, "r_e": frames.ecef_from_lla(lat, lon, h),
                  "cov": cov, "t_s": fix_t[ki], "all_t_s": fix_t, "all_lat": fx["lat_deg"], "all_lon": fx["lon_deg"],
                  "all_h": fx["height_m"], "all_cov": fx["cov_enu_m2"], "all_kind": fx.get("kind")}
     else:
@@ -527,6 +530,10 @@ def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
         h_ref_all = node_h
     block = int(round(3600.0 / dt_nom))
     dist = np.full(len(fix_sample), np.nan)
+    at0 = fix_sample < 0  # fixes on the first node: compare, do not reset
+    if at0.any():
+        dist[at0] = np.linalg.norm(fx["r_e"][at0] - p.x0["r"], axis=1)
+        dist[at0 & (dist > cfg.coarse_gate_m)] = np.inf
     for k0 in range(0, n_samp, block):
         k1 = min(k0 + block, n_samp)
         sel = (fix_sample >= k0) & (fix_sample < k1)
@@ -664,7 +671,7 @@ def _blocks(p: _Problem, L: _Layout, x: _State, fix_w: NDArray, head_w: NDArray,
     if m.any():
         k = fx["node"][m]
         res, J = fmeas.position_fix(x.C[k], x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
-                                    np.asarray(p.cfg.lever_arm_b_m, float))
+                                    np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
         w = np.sqrt(fix_w[m])[:, None]
         out.append(("fix", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
     hd = p.headm
@@ -711,38 +718,102 @@ def _cost(blocks) -> float:
 
 
 def _graph(blocks, L: _Layout, key0: int = 0):
+    """A GTSAM ``GaussianFactorGraph``: one ``JacobianFactor`` per node interval, which stacks the
+    IMU, bias and current rows with the measurement rows of its first node (the last node's go
+    to the last interval), plus one factor per prior. Python builds ~N factors, not ~6N."""
     import gtsam
 
     g = gtsam.GaussianFactorGraph()
-    models = {}
-    s = L.scale
-    for _, keys, As, b in blocks:
-        rows = b.shape[1]
-        mdl = models.get(rows)
-        if mdl is None:
-            mdl = models[rows] = gtsam.noiseModel.Unit.Create(rows)
-        As_s = [A * s[None, None, :] for A in As]
-        # b = -residual: minimise |A d + r|
-        bneg = -b
-        if len(As) == 1:
-            A0 = As_s[0]
+    s = L.scale[None, None, :]
+    between = [blk for blk in blocks if blk[0] == "between"]
+    if not between:
+        for _, keys, As, b in blocks:
+            mdl = gtsam.noiseModel.Unit.Create(b.shape[1])
             for n in range(len(keys)):
-                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), A0[n], bneg[n], mdl))
-        else:
-            A0, A1 = As_s
+                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), As[0][n] * s[0], -b[n], mdl))
+        return g
+    _, bkeys, (Ai, Aj), bb = between[0]
+    lo = int(bkeys[0, 0])
+    n_int = len(bkeys)
+    parts_i, parts_j, parts_b = [Ai], [Aj], [bb]
+    for kind, keys, As, b in blocks:
+        if kind == "between":
+            continue
+        if kind == "prior":
+            mdl = gtsam.noiseModel.Unit.Create(b.shape[1])
             for n in range(len(keys)):
-                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), A0[n], int(keys[n, 1] - key0), A1[n], bneg[n], mdl))
+                g.add(gtsam.JacobianFactor(int(keys[n, 0] - key0), As[0][n] * s[0], -b[n], mdl))
+            continue
+        k = keys[:, 0] - lo
+        order = np.argsort(k, kind="stable")
+        ks = k[order]
+        rank = np.empty(len(k), int)
+        rank[order] = np.arange(len(ks)) - np.searchsorted(ks, ks)
+        r = b.shape[1]
+        for rk in range(int(rank.max()) + 1 if len(rank) else 0):
+            sel = np.nonzero(rank == rk)[0]
+            kk = k[sel]
+            onj = kk >= n_int
+            itv = np.minimum(kk, n_int - 1)
+            Pi = np.zeros((n_int, r, L.D))
+            Pj = np.zeros((n_int, r, L.D))
+            Pb = np.zeros((n_int, r))
+            Pi[itv[~onj]] = As[0][sel[~onj]]
+            Pj[itv[onj]] = As[0][sel[onj]]
+            Pb[itv] = b[sel]
+            parts_i.append(Pi)
+            parts_j.append(Pj)
+            parts_b.append(Pb)
+    A_i = np.concatenate(parts_i, axis=1) * s
+    A_j = np.concatenate(parts_j, axis=1) * s
+    B = -np.concatenate(parts_b, axis=1)
+    mdl = gtsam.noiseModel.Unit.Create(B.shape[1])
+    JF = gtsam.JacobianFactor
+    for n in range(n_int):
+        g.add(JF(int(bkeys[n, 0] - key0), A_i[n], int(bkeys[n, 1] - key0), A_j[n], B[n], mdl))
     return g
 
 
-def _solve(g, n_keys: int, L: _Layout) -> NDArray:
+def _eliminate(g):
+    """QR elimination in time order: the voyage is a chain, so each conditional is on the next node."""
     import gtsam
 
-    vv = g.optimize(gtsam.EliminateQR)
+    return g.eliminateSequential(gtsam.Ordering.NaturalGaussianFactorGraph(g), gtsam.EliminateQR)
+
+
+def _solve(g, n_keys: int, L: _Layout, key0: int = 0) -> NDArray:
+    vv = _eliminate(g).optimize()
     d = np.zeros((n_keys, L.D))
     for k in range(n_keys):
-        d[k] = vv.at(k)
+        d[k] = vv.at(k + key0)
     return d * L.scale[None, :]
+
+
+def _chain_covariances(bn, n_keys: int, L: _Layout, key0: int = 0) -> NDArray:
+    """Marginal covariances of every node from a chain Bayes net, by the backward recursion
+    ``P_k = R^-1 R^-T + G P_k+1 G^T`` with ``G = R^-1 S`` (the Rauch-Tung-Striebel form of the
+    square-root smoother): O(N), no normal equations formed."""
+    from scipy.linalg import solve_triangular
+
+    D = L.D
+    conds = [bn.at(i) for i in range(bn.size())]
+    by_key = {int(c.firstFrontalKey()) - key0: c for c in conds}
+    if len(by_key) != n_keys:
+        raise SmootherError("internal: the elimination did not give one conditional per node")
+    P = np.zeros((n_keys, D, D))
+    I = np.eye(D)
+    for k in range(n_keys - 1, -1, -1):
+        c = by_key[k]
+        A = c.jacobian()[0]
+        keys = [int(q) - key0 for q in c.keys()]
+        Ri = solve_triangular(A[:, :D], I, lower=False)
+        P[k] = Ri @ Ri.T
+        if len(keys) > 1:
+            if keys != [k, k + 1]:
+                raise SmootherError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
+            G = Ri @ A[:, D:]
+            P[k] += G @ P[k + 1] @ G.T
+    return P * L.scale[None, :, None] * L.scale[None, None, :]
 
 
 class _Weights:
@@ -796,37 +867,24 @@ def _optimise(p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, fix_activ
                 break
             step *= 0.5
         else:
-            stats["warnings"].append(f"iteration {stats['iterations']}: no decrease along the Gauss-Newton step")
+            # no decrease even along a short step: converged to round-off (or stuck: say so)
+            if np.max(np.abs(d / L.scale[None, :])) > 1.0:
+                stats["warnings"].append(f"iteration {stats['iterations']}: no decrease along the Gauss-Newton step")
             break
         x = xn
         stats["cost"] = c1
         dmax = np.max(np.abs(step * d / L.scale[None, :]))
-        if dmax < 1e-3 or (c0 - c1) <= 1e-10 * max(c0, 1.0):
+        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0):
             break
     return x
 
 
 def _marginals(p: _Problem, L: _Layout, x: _State, wts: _Weights, fix_active: NDArray) -> NDArray:
-    """Marginal covariance of every node, from a QR-eliminated Bayes tree (square-root form,
-    so the nav-grade condition numbers are not squared)."""
+    """Marginal covariance of every node at the solution (square-root form throughout, so the
+    nav-grade condition numbers are never squared)."""
     N = len(p.node_t)
     g = _graph(_blocks(p, L, x, wts.fix, wts.head, wts.log, fix_active), L)
-    return _node_covariances(g, range(N), L)
-
-
-def _node_covariances(g, keys, L: _Layout, key0: int = 0) -> NDArray:
-    import gtsam
-    from scipy.linalg import solve_triangular
-
-    bt = g.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
-    keys = list(keys)
-    cov = np.zeros((len(keys), L.D, L.D))
-    I = np.eye(L.D)
-    for n, k in enumerate(keys):
-        R = bt.marginalFactor(k - key0, gtsam.EliminateQR).R()
-        Ri = solve_triangular(R, I, lower=False)
-        cov[n] = Ri @ Ri.T
-    return cov * L.scale[None, :, None] * L.scale[None, None, :]
+    return _chain_covariances(_eliminate(g), N, L)
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -851,45 +909,44 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     from .io.mcap_log import read_log
 
     wall0 = time.perf_counter()
-    tracemalloc.start()
-    try:
-        if not isinstance(log, VoyageLog):
-            log = read_log(log)
-        cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
-        if cfg.method == "fixed-lag":
-            from .fixed_lag import smooth_fixed_lag
+    if not isinstance(log, VoyageLog):
+        log = read_log(log)
+    cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
+    if cfg.method == "fixed-lag":
+        from .fixed_lag import smooth_fixed_lag
 
-            return smooth_fixed_lag(log, cfg, noise_src, wall0)
-        t_a = time.perf_counter()
-        p = prepare(log, cfg)
-        p.cfg = cfg
-        t_b = time.perf_counter()
-        L = _Layout(p)
-        x, fix_active, stats = start_state(p, cfg, L)
-        stats["preintegrate_s"] = t_b - t_a
-        wts = _Weights(p)
-        # stage 1: least squares on the fixes that agree with the dead reckoning
-        x = _optimise(p, L, x, cfg, fix_active, wts, False, cfg.max_iterations, stats)
-        # stage 2: every valid fix, under the robust kernel
-        fix_active = np.ones(len(p.fixes["node"]), bool)
-        if cfg.robust != "none" or not fix_active.all():
-            x = _optimise(p, L, x, cfg, fix_active, wts, cfg.robust != "none", cfg.max_iterations, stats)
-        t_c = time.perf_counter()
-        cov = _marginals(p, L, x, wts, fix_active)
-        stats["marginals_s"] = time.perf_counter() - t_c
-        sol = make_solution(p, L, x, cov, wts, cfg, log, stats, noise_src)
-    finally:
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    sol.summary["runtime_s"] = time.perf_counter() - wall0
-    sol.summary["peak_traced_memory_mb"] = peak / 2**20
+        return smooth_fixed_lag(log, cfg, noise_src, wall0)
+    t_a = time.perf_counter()
+    p = prepare(log, cfg)
+    p.cfg = cfg
+    t_b = time.perf_counter()
+    L = _Layout(p)
+    x, fix_active, stats = start_state(p, cfg, L)
+    stats["preintegrate_s"] = t_b - t_a
+    wts = _Weights(p)
+    # stage 1: least squares on the fixes that agree with the dead reckoning
+    x = _optimise(p, L, x, cfg, fix_active, wts, False, cfg.max_iterations, stats)
+    # stage 2: every valid fix, under the robust kernel
+    fix_active = np.ones(len(p.fixes["node"]), bool)
+    if cfg.robust != "none" or not fix_active.all():
+        x = _optimise(p, L, x, cfg, fix_active, wts, cfg.robust != "none", cfg.max_iterations, stats)
+    t_c = time.perf_counter()
+    cov = _marginals(p, L, x, wts, fix_active)
+    stats["marginals_s"] = time.perf_counter() - t_c
+    sol = make_solution(p, L, x, cov, wts, cfg, log, stats, noise_src)
+    _finish_summary(sol.summary, wall0)
+    return sol
+
+
+def _finish_summary(summary: dict, wall0: float) -> None:
+    summary["runtime_s"] = time.perf_counter() - wall0
     try:
         import resource
 
-        sol.summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        # the process's peak resident set (Linux reports KiB)
+        summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     except ImportError:  # pragma: no cover
-        pass
-    return sol
+        summary["peak_rss_mb"] = None
 
 
 def start_state(p: _Problem, cfg: SmootherConfig, L: _Layout):
@@ -983,19 +1040,30 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
         truth = json.loads(run["truth_parameters_json"])
     params = {}
 
+    T_rec = float(np.sum(p.pre.dt_s))
+    mean_input = {"accel": p.counts["_dv"].sum(axis=0) / T_rec, "gyro": p.counts["_dth"].sum(axis=0) / T_rec}
+
     def bias_truth(sensor: str, axis: int, scale: float):
-        try:
-            return float(np.asarray(truth[sensor]["ConstantBias"]["bias"])[axis]) / scale
-        except (KeyError, TypeError, IndexError):
-            return 0.0 if truth else None
+        """The constant bias the smoother can see: turn-on bias plus scale factor times the mean
+        input on that axis (for the vertical accelerometer, SF x g looks exactly like a bias)."""
+        if not truth:
+            return None, None
+        terms = truth.get(sensor, {})
+        b = float(np.asarray(terms.get("ConstantBias", {}).get("bias", [0.0, 0.0, 0.0]))[axis])
+        sf = terms.get("ScaleFactor", {})
+        u = float(mean_input[sensor][axis])
+        k = float(np.asarray(sf.get("scale_factor", [0.0] * 3))[axis]) + \
+            float(np.asarray(sf.get("scale_factor_asym", [0.0] * 3))[axis]) * np.sign(u)
+        return (b + k * u) / scale, b / scale
 
     for sensor, sl, proc, scale, unit in (("accel", L.za, p.acc_proc, MICRO_G, "ug"),
                                           ("gyro", L.zg, p.gyr_proc, DEG_PER_H, "degph")):
         for ax, name in enumerate("xyz"):
             j = sl.start + ax  # the constant part (constant_markov) or the bias itself, at the first node
+            eff, turn_on = bias_truth(sensor, ax, scale)
             params[f"{sensor}_bias_{name}_{unit}"] = {
                 "estimate": float(x.z[0, j - 9] / scale), "sigma": float(np.sqrt(cov[0, j, j]) / scale),
-                "prior_sigma": float(proc.prior_sigma()[ax] / scale), "truth": bias_truth(sensor, ax, scale)}
+                "prior_sigma": float(proc.prior_sigma()[ax] / scale), "truth": eff, "truth_turn_on": turn_on}
     if p.use_aux:
         sc_toml = {}
         if "scenario_toml" in run:
