@@ -1,4 +1,4 @@
-"""Command-line interface: ``ins-fg simulate`` and ``ins-fg evaluate``.
+"""Command-line interface: ``ins-fg simulate``, ``ins-fg smooth`` and ``ins-fg evaluate``.
 
 Every error that comes from bad input (a scenario key, a corrupt log, a missing file) is printed
 as one line on stderr and exits with code 2.
@@ -15,6 +15,12 @@ from .errors import InsFgError
 SIM_HELP = """Simulate a voyage and write its log (truth, INS output, raw IMU increments, fixes,
 log speed, heading) to an MCAP file. SCENARIO is a TOML file or a built-in name
 (see datasets/scenarios/). Options override the file."""
+
+
+SMOOTH_HELP = """Smooth a strapdown voyage log: raw IMU increments, fixes, log speed, heading and height
+into the best trajectory, its marginal uncertainty and the IMU errors (GTSAM factor graph,
+Earth-rate preintegration in ECEF). Bad fixes are rejected by a robust kernel and listed in the
+summary."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,10 +41,25 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--summary", metavar="summary.json", help="write a JSON run summary")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
+    m = sub.add_parser("smooth", help="smooth a strapdown voyage log with a GTSAM factor graph", description=SMOOTH_HELP)
+    m.add_argument("log", metavar="voyage.mcap", help="voyage log with raw /imu increments (and /fix, /log, /heading, /depth)")
+    m.add_argument("-o", "--output", required=True, metavar="solution.mcap",
+                   help="output MCAP: /solution/nav, /solution/imu_errors, /solution/fix (written atomically)")
+    m.add_argument("--summary", metavar="summary.json", help="write the run summary as JSON (atomically)")
+    m.add_argument("--method", choices=["batch", "fixed-lag"], help="whole voyage at once, or a sliding window")
+    m.add_argument("--node-interval", metavar="DUR", help="time between graph nodes, e.g. 10s (bare number: seconds)")
+    m.add_argument("--fixes-every", metavar="DUR", help="thin the fixes to one per DUR, e.g. 6h (bare number: hours)")
+    m.add_argument("--config", metavar="smooth.toml", help="smoother settings ([smoother] section; see docs/smoother.md)")
+    m.add_argument("--robust", choices=["cauchy", "huber", "none"], help="robust kernel on fixes, log and heading")
+    m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
+    m.add_argument("--window", metavar="DUR", help="fixed-lag window length (bare number: hours)")
+    m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
+
     e = sub.add_parser("evaluate", help="errors of /ins/nav and /solution/nav against /truth/nav",
                        description="Report horizontal RMS, p95, max and final position error (m), the error rate "
-                                   "(nmi/h and nmi per 24 h) and heading error of every solution topic in a log.")
-    e.add_argument("log", metavar="LOG.mcap", help="voyage log with /truth/nav")
+                                   "(nmi/h and nmi per 24 h) and heading error of every solution topic in the "
+                                   "logs, against the /truth/nav of the first: ins-fg evaluate voyage.mcap solution.mcap")
+    e.add_argument("log", metavar="LOG.mcap", nargs="+", help="voyage log with /truth/nav, then any solution files")
     e.add_argument("--json", metavar="metrics.json", help="also write the metrics as JSON (atomically)")
     return p
 
@@ -73,11 +94,62 @@ def _simulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _smooth(a: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from .io.atomic import write_text_atomic
+    from .smoother import SmootherConfig, smooth
+    from .solution_io import summary_json
+
+    cfg = SmootherConfig.load(a.config) if a.config else SmootherConfig()
+    over = {}
+    if a.method:
+        over["method"] = a.method
+    if a.node_interval:
+        over["node_interval_s"] = _dur(a.node_interval, "s", "--node-interval")
+    if a.fixes_every:
+        over["fixes_every_s"] = _dur(a.fixes_every, "h", "--fixes-every")
+    if a.robust:
+        over["robust"] = a.robust
+    if a.dock:
+        over["dock_s"] = _dur(a.dock, "s", "--dock")
+    if a.window:
+        over["window_s"] = _dur(a.window, "h", "--window")
+    if a.lag:
+        over["lag_s"] = _dur(a.lag, "h", "--lag")
+    if over:
+        cfg = replace(cfg, **over)
+    sol = smooth(a.log, cfg)
+    sol.to_mcap(a.output)
+    s = sol.summary
+    meas = ", ".join(f"{t} {m['used']} used/{m['rejected']} rejected" for t, m in s["measurements"].items() if t != "/imu")
+    print(f"wrote {a.output}: {s['nodes']} nodes ({s['method']}), {s['iterations']} iterations, "
+          f"{s['runtime_s']:.1f} s; {meas}")
+    for w in s["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    if a.summary:
+        write_text_atomic(a.summary, summary_json(s))
+    return 0
+
+
+def _dur(text: str, unit: str, opt: str) -> float:
+    from .errors import ScenarioError
+    from .scenario import parse_duration_s
+
+    try:
+        v = parse_duration_s(text, default_unit=unit)
+    except ScenarioError as e:
+        raise ScenarioError(f"{opt}: {e}") from None
+    if not v > 0:
+        raise ScenarioError(f"{opt} {text!r}: must be positive")
+    return v
+
+
 def _evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate_log, format_report
     from .io.atomic import write_text_atomic
 
-    res = evaluate_log(a.log)
+    res = evaluate_log(*a.log)
     print(format_report(res))
     if a.json:
         write_text_atomic(a.json, json.dumps(res, indent=2))
@@ -92,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
             return _simulate(a)
         if a.cmd == "evaluate":
             return _evaluate(a)
+        if a.cmd == "smooth":
+            return _smooth(a)
     except InsFgError as e:
         print(f"ins-fg {a.cmd}: error: {e}", file=sys.stderr)
         return 2

@@ -53,8 +53,9 @@ def nav_metrics(est: NavSeries, truth: NavSeries) -> dict:
     }
 
 
-def evaluate_log(path: str | Path) -> dict:
-    """Metrics of every solution topic in a log against ``/truth/nav``.
+def evaluate_log(path: str | Path, *more: str | Path) -> dict:
+    """Metrics of every solution topic in a log (and in ``more`` files, e.g. a smoother's
+    ``solution.mcap``) against the first log's ``/truth/nav``.
 
     Returns
     -------
@@ -69,10 +70,18 @@ def evaluate_log(path: str | Path) -> dict:
     log = read_log(path, topics=["/truth/nav", *SOLUTION_TOPICS], with_imu=False)
     if "/truth/nav" not in log.nav:
         raise LogError(f"{path}: no /truth/nav topic, so there is nothing to evaluate against")
-    out = {"log": str(path), "warnings": log.warnings, "topics": {}}
+    out = {"log": str(path), "warnings": list(log.warnings), "topics": {}}
+    navs = dict(log.nav)
+    for other in more:
+        o = read_log(other, topics=list(SOLUTION_TOPICS), with_imu=False)
+        out["warnings"] += o.warnings
+        for topic, series in o.nav.items():
+            if topic in navs and topic != "/truth/nav":
+                out["warnings"].append(f"{other}: {topic} also in an earlier file; this one is used")
+            navs[topic] = series
     for topic in SOLUTION_TOPICS:
-        if topic in log.nav:
-            out["topics"][topic] = nav_metrics(log.nav[topic], log.nav["/truth/nav"])
+        if topic in navs:
+            out["topics"][topic] = nav_metrics(navs[topic], log.nav["/truth/nav"])
     if not out["topics"]:
         raise LogError(f"{path}: no solution topic ({', '.join(SOLUTION_TOPICS)})")
     return out

@@ -46,6 +46,11 @@ def write_solution(sol, path) -> None:
         w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js)})
 
 
+def summary_json(summary: dict) -> str:
+    """The summary as indented JSON (numpy values converted)."""
+    return json.dumps(summary, indent=2, default=_js)
+
+
 def _js(o):
     if isinstance(o, np.generic):
         return o.item()

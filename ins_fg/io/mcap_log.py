@@ -49,6 +49,7 @@ NAV_SCHEMA = {
         "rpy_deg": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
                     "description": "roll, pitch, true heading, deg"},
         "pos_sigma_ned_m": {"type": "array", "items": {"type": "number"}},
+        "vel_sigma_ned_mps": {"type": "array", "items": {"type": "number"}},
         "rpy_sigma_deg": {"type": "array", "items": {"type": "number"}},
     },
     "required": ["t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps", "rpy_deg"],
@@ -74,6 +75,8 @@ SIMPLE_SCHEMAS = {
     "ins_fg.LogSpeed": ["t_s", "kind", "vel_fwd_mps", "vel_stbd_mps", "sigma_mps"],
     "ins_fg.Heading": ["t_s", "kind", "heading_deg", "sigma_deg"],
     "ins_fg.Depth": ["t_s", "depth_m", "sigma_m"],
+    "ins_fg.ImuErrors": ["t_s", "gyro_bias_degph", "gyro_bias_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug",
+                         "current_ned_mps", "current_sigma_ned_mps", "log_scale_ppm", "log_scale_sigma_ppm"],
 }
 
 IMU_SCHEMA_TEXT = b"""ins_fg.ImuBlock v1 (little-endian)
