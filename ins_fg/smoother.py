@@ -584,18 +584,27 @@ class _State:
         return _State(self.C @ exp_so3(d[:, 0:3]), self.r + d[:, 3:6], self.v + d[:, 6:9],
                       self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux] if L.aux.stop > L.aux.start else self.aux)
 
+    def retract_range(self, d: NDArray, L: _Layout, lo: int) -> "_State":
+        """A copy with the steps ``d`` (for nodes ``lo, lo + 1, ...``) applied."""
+        hi = lo + len(d)
+        part = self.sub(lo, hi).retract(d, L)
+        out = _State(self.C.copy(), self.r.copy(), self.v.copy(), self.z.copy(), self.aux.copy())
+        out.C[lo:hi], out.r[lo:hi], out.v[lo:hi], out.z[lo:hi], out.aux[lo:hi] = part.C, part.r, part.v, part.z, part.aux
+        return out
+
     def sub(self, a: int, b: int) -> "_State":
         return _State(self.C[a:b], self.r[a:b], self.v[a:b], self.z[a:b], self.aux[a:b])
 
 
 def _blocks(p: _Problem, L: _Layout, x: _State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
-            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None):
-    """All whitened residual blocks of nodes ``[lo, hi)``: a list of (kind, keys, A-list, b) tuples,
-    vectorised: keys (n, k) node indices, A list of (n, rows, D), b (n, rows)."""
+            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None, bhi: int | None = None):
+    """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
+    factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
+    ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
+    (n, rows, D), b (n, rows). ``x`` holds every node."""
     N = len(p.node_t) if hi is None else hi
     out = []
-    # between-node factors among [lo, N)
-    i = np.arange(lo, N - 1)
+    i = np.arange(lo, N - 1 if bhi is None else bhi)
     if len(i):
         pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
                                  p.pre.cov[i], p.pre.bias_hat)
@@ -793,27 +802,47 @@ def _chain_covariances(bn, n_keys: int, L: _Layout, key0: int = 0) -> NDArray:
     """Marginal covariances of every node from a chain Bayes net, by the backward recursion
     ``P_k = R^-1 R^-T + G P_k+1 G^T`` with ``G = R^-1 S`` (the Rauch-Tung-Striebel form of the
     square-root smoother): O(N), no normal equations formed."""
-    from scipy.linalg import solve_triangular
-
     D = L.D
     conds = [bn.at(i) for i in range(bn.size())]
     by_key = {int(c.firstFrontalKey()) - key0: c for c in conds}
     if len(by_key) != n_keys:
         raise SmootherError("internal: the elimination did not give one conditional per node")
-    P = np.zeros((n_keys, D, D))
-    I = np.eye(D)
-    for k in range(n_keys - 1, -1, -1):
+    R = np.zeros((n_keys, D, D))
+    Sp = np.zeros((n_keys, D, D))
+    for k in range(n_keys):
         c = by_key[k]
         A = c.jacobian()[0]
         keys = [int(q) - key0 for q in c.keys()]
-        Ri = solve_triangular(A[:, :D], I, lower=False)
-        P[k] = Ri @ Ri.T
+        R[k] = A[:, :D]
         if len(keys) > 1:
             if keys != [k, k + 1]:
                 raise SmootherError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
-            G = Ri @ A[:, D:]
-            P[k] += G @ P[k + 1] @ G.T
+            Sp[k] = A[:, D:]
+    Ri = np.linalg.inv(R)  # batched; R is upper triangular and well scaled
+    G = Ri @ Sp
+    P = Ri @ np.swapaxes(Ri, -1, -2)
+    for k in range(n_keys - 2, -1, -1):
+        P[k] += G[k] @ P[k + 1] @ G[k].T
     return P * L.scale[None, :, None] * L.scale[None, None, :]
+
+
+def _measurement_norms(p: _Problem, x: _State, kind: str, m: NDArray) -> NDArray:
+    """Unweighted whitened residual norms of the selected fixes, heading or log measurements."""
+    if kind == "fix":
+        fx = p.fixes
+        k = fx["node"][m]
+        res, _ = fmeas.position_fix(x.C[k], x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
+                                    np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
+    elif kind == "heading":
+        hd = p.headm
+        k = hd["node"][m]
+        res, _ = fmeas.heading(x.C[k], x.r[k], hd["z"][m], hd["sigma"][m])
+    else:
+        lg = p.logm
+        k = lg["node"][m]
+        res, _, _ = fmeas.log_speed(x.C[k], x.v[k], x.aux[k], lg["z"][m], lg["sigma"][m], lg["axis"][m],
+                                    lg["through_water"])
+    return np.linalg.norm(res, axis=1)
 
 
 class _Weights:
@@ -824,36 +853,41 @@ class _Weights:
         self.head = np.ones(len(p.headm["node"])) if p.headm else np.zeros(0)
         self.log = np.ones(len(p.logm["node"])) if p.logm else np.zeros(0)
 
-    def update(self, p: _Problem, x: _State, cfg: SmootherConfig, fix_active: NDArray) -> dict:
-        """Recompute the weights from the unweighted whitened residuals; return the residual norms."""
-        one = _Weights.__new__(_Weights)
-        one.fix, one.head, one.log = np.ones_like(self.fix), np.ones_like(self.head), np.ones_like(self.log)
-        norms = {}
-        for kind, keys, _, b in _blocks(p, _Layout(p), x, one.fix, one.head, one.log, np.ones(len(self.fix), bool)):
-            if kind in ("fix", "heading", "log"):
-                norms[kind] = np.linalg.norm(b, axis=1)
-        if "fix" in norms:
-            self.fix = frobust.weights(norms["fix"], cfg.robust, cfg.robust_k)
-        if "heading" in norms:
-            self.head = frobust.weights(norms["heading"], cfg.robust, cfg.robust_k)
-        if "log" in norms:
-            self.log = frobust.weights(norms["log"], cfg.robust, cfg.robust_k)
-        return norms
+    def update(self, p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, lo: int = 0, hi: int | None = None) -> None:
+        """Recompute the weights of the measurements on nodes ``[lo, hi)`` from their unweighted
+        whitened residuals."""
+        hi = len(p.node_t) if hi is None else hi
+        for kind, arr, nodes, fn in (("fix", self.fix, p.fixes["node"], None),
+                                     ("heading", self.head, p.headm["node"] if p.headm else None, None),
+                                     ("log", self.log, p.logm["node"] if p.logm else None, None)):
+            if nodes is None or len(nodes) == 0:
+                continue
+            m = (nodes >= lo) & (nodes < hi)
+            if not m.any():
+                continue
+            u = _measurement_norms(p, x, kind, m)
+            arr[m] = frobust.weights(u, cfg.robust, cfg.robust_k)
 
 
 def _optimise(p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, fix_active: NDArray, wts: _Weights,
-              robust: bool, max_it: int, stats: dict) -> _State:
-    N = len(p.node_t)
+              robust: bool, max_it: int, stats: dict, lo: int = 0, hi: int | None = None, prior: Any = None) -> _State:
+    """Gauss-Newton with a backtracking line search over nodes ``[lo, hi)`` (the others fixed)."""
+    hi = len(p.node_t) if hi is None else hi
+    n = hi - lo
+
+    def blocks(xx):
+        return _blocks(p, L, xx, wts.fix, wts.head, wts.log, fix_active, lo, hi, prior)
+
     for it in range(max_it):
         if robust:
-            wts.update(p, x, cfg, fix_active)
+            wts.update(p, L, x, cfg, lo, hi)
         t0 = time.perf_counter()
-        blocks = _blocks(p, L, x, wts.fix, wts.head, wts.log, fix_active)
-        c0 = _cost(blocks)
+        B = blocks(x)
+        c0 = _cost(B)
         t1 = time.perf_counter()
-        g = _graph(blocks, L)
+        g = _graph(B, L, key0=lo)
         t2 = time.perf_counter()
-        d = _solve(g, N, L)
+        d = _solve(g, n, L)
         t3 = time.perf_counter()
         stats["build_s"] += t1 - t0
         stats["graph_s"] += t2 - t1
@@ -861,8 +895,8 @@ def _optimise(p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, fix_activ
         stats["iterations"] += 1
         step = 1.0
         for _ in range(8):
-            xn = x.retract(step * d, L)
-            c1 = _cost(_blocks(p, L, xn, wts.fix, wts.head, wts.log, fix_active))
+            xn = x.retract_range(step * d, L, lo)
+            c1 = _cost(blocks(xn))
             if c1 <= c0 * (1 + 1e-12):
                 break
             step *= 0.5
@@ -1006,12 +1040,10 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
         kss = np.sqrt(np.maximum(cov[:, L.aux.stop - 1, L.aux.stop - 1], 0)) / PPM
 
     # measurement bookkeeping and rejection by the final residuals
-    one = np.ones(len(p.fixes["node"]))
     norms = {}
-    for kind, keys, _, b in _blocks(p, L, x, one, np.ones(len(wts.head)), np.ones(len(wts.log)),
-                                    np.ones(len(p.fixes["node"]), bool)):
-        if kind in ("fix", "heading", "log"):
-            norms[kind] = np.linalg.norm(b, axis=1)
+    for kind, n in (("fix", len(p.fixes["node"])), ("heading", len(wts.head)), ("log", len(wts.log))):
+        if n:
+            norms[kind] = _measurement_norms(p, x, kind, np.ones(n, bool))
     rejected = list(p.rejected)
     meas = {}
     for kind, topic, dof, tt in (("fix", "/fix", 3, p.fixes.get("t_s", np.zeros(0))),
