@@ -100,7 +100,7 @@ class SmootherConfig:
     # other aiding
     use_log: bool = True
     use_heading: bool = True
-    height_sigma_m: float = 1.0
+    height_sigma_m: float = 10.0
     current_sigma_mps: float = 1.0
     current_rw_mps_rth: float = 0.05
     log_scale_sigma_ppm: float = 10000.0
