@@ -596,13 +596,34 @@ class _State:
         return _State(self.C[a:b], self.r[a:b], self.v[a:b], self.z[a:b], self.aux[a:b])
 
 
+class _ShiftedArray:
+    def __init__(self, a: NDArray, off: int) -> None:
+        self.a, self.off = a, off
+
+    def __getitem__(self, idx):
+        if isinstance(idx, tuple):
+            return self.a[(np.asarray(idx[0]) - self.off,) + idx[1:]]
+        return self.a[np.asarray(idx) - self.off]
+
+
+class _Shifted:
+    """A view of a state that holds nodes ``off, off + 1, ...`` indexed by global node number."""
+
+    def __init__(self, x: _State, off: int) -> None:
+        for name in ("C", "r", "v", "z", "aux"):
+            setattr(self, name, _ShiftedArray(getattr(x, name), off))
+
+
 def _blocks(p: _Problem, L: _Layout, x: _State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
-            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None, bhi: int | None = None):
+            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None, bhi: int | None = None,
+            xoff: int = 0):
     """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
     factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
     ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
-    (n, rows, D), b (n, rows). ``x`` holds every node."""
+    (n, rows, D), b (n, rows). ``x`` holds every node, or the nodes from ``xoff`` on."""
     N = len(p.node_t) if hi is None else hi
+    if xoff:
+        x = _Shifted(x, xoff)
     out = []
     i = np.arange(lo, N - 1 if bhi is None else bhi)
     if len(i):
