@@ -14,14 +14,17 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/ins-fg simulate default -o out/demo.mcap
-	$(BIN)/ins-fg evaluate out/demo.mcap --json out/demo_metrics.json
+	$(BIN)/ins-fg simulate default -o out/demo.mcap --reset-at-fixes
+	$(BIN)/ins-fg smooth out/demo.mcap -o out/demo_solution.mcap --summary out/demo_summary.json
+	$(BIN)/ins-fg evaluate out/demo.mcap out/demo_solution.mcap --json out/demo_metrics.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_simulate.py
+	$(BIN)/python benchmarks/bench_smoother.py --part recovery
+	$(BIN)/python benchmarks/bench_smoother.py --part speed --repeat 1
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

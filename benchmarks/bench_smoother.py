@@ -29,11 +29,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ins_fg import frames  # noqa: E402
-from ins_fg.io.mcap_log import read_log  # noqa: E402
-from ins_fg.scenario import from_dict  # noqa: E402
-from ins_fg.simulate import simulate  # noqa: E402
-from ins_fg.smoother import SmootherConfig, smooth  # noqa: E402
+from ins_fg import frames
+from ins_fg.io.mcap_log import read_log
+from ins_fg.scenario import from_dict
+from ins_fg.simulate import simulate
+from ins_fg.smoother import SmootherConfig, smooth
 
 SEA = {"roll_amp_deg": 5.0, "pitch_amp_deg": 2.0, "yaw_amp_deg": 1.0, "heave_amp_m": 1.0}
 OUT = ROOT / "out" / "bench"
@@ -144,7 +144,6 @@ def part_lm() -> None:
         log = read_log(voyage(hours, 1, reset=False, rate=100.0))
         cfg, _ = S._fill_imu_defaults(SmootherConfig(robust="none"), log)
         p = S.prepare(log, cfg)
-        p.cfg = cfg
         L = S._Layout(p)
         x, fa, stats = S.start_state(p, cfg, L)
         fa[:] = True
@@ -174,7 +173,7 @@ def part_pyins(hours: float) -> None:
     import pyins.measurements
     import pyins.strapdown
 
-    from ins_fg.units import DEG, DEG_PER_H, DEG_PER_RTH, MICRO_G, UG_PER_RTHZ
+    from ins_fg.units import DEG_PER_H, DEG_PER_RTH, MICRO_G, UG_PER_RTHZ
 
     path = voyage(hours, 1, reset=True)
     log = read_log(path)

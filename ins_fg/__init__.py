@@ -21,7 +21,8 @@ rotation modulation turns it), ``p`` platform.
 
 Public API
 ----------
-:func:`load_scenario`, :func:`simulate`, :func:`read_log`, :func:`evaluate_log`.
+:func:`load_scenario`, :func:`simulate`, :func:`read_log`, :func:`evaluate_log`, :func:`smooth`
+(with :class:`SmootherConfig`, returning a :class:`Solution` that has ``to_mcap``).
 """
 from __future__ import annotations
 
@@ -51,12 +52,27 @@ def read_log(path, **kw):
     return _read(path, **kw)
 
 
-def evaluate_log(path):
-    """Error metrics of a log's navigation topics against truth; see :mod:`ins_fg.evaluate`."""
+def evaluate_log(path, *more):
+    """Error metrics of navigation topics against truth; see :func:`ins_fg.evaluate.evaluate_log`."""
     from .evaluate import evaluate_log as _ev
 
-    return _ev(path)
+    return _ev(path, *more)
+
+
+def smooth(log, config=None):
+    """Smooth a strapdown voyage log (path or :class:`VoyageLog`); see :func:`ins_fg.smoother.smooth`."""
+    from .smoother import smooth as _smooth
+
+    return _smooth(log, config)
+
+
+def __getattr__(name):
+    if name in ("SmootherConfig", "Solution", "SmootherError"):
+        from . import smoother
+
+        return getattr(smoother, name)
+    raise AttributeError(f"module 'ins_fg' has no attribute {name!r}")
 
 
 __all__ = ["InsFgError", "LogError", "ScenarioError", "load_scenario", "simulate", "read_log", "evaluate_log",
-           "__version__"]
+           "smooth", "SmootherConfig", "Solution", "SmootherError", "__version__"]

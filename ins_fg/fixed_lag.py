@@ -63,7 +63,6 @@ def smooth_fixed_lag(log, cfg: S.SmootherConfig, noise_src: str, wall0: float) -
     """Fixed-lag version of :func:`ins_fg.smoother.smooth` (same inputs, same outputs)."""
     t_a = time.perf_counter()
     p = S.prepare(log, cfg)
-    p.cfg = cfg
     t_b = time.perf_counter()
     L = S._Layout(p)
     x, fix_gate, stats = S.start_state(p, cfg, L)

@@ -34,12 +34,11 @@ from factors import measurements as fmeas
 from factors import robust as frobust
 
 from . import frames
-from .errors import InsFgError, LogError
+from .errors import InsFgError
 from .ins import strapdown
 from .io.mcap_log import VoyageLog
 from .rotations import exp_so3, log_so3
 from .units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
-
 
 VRW_FLOOR_UG_RTHZ = 3.0
 """Smallest accelerometer white noise the smoother assumes, micro-g/sqrt(Hz). It also covers the
@@ -130,7 +129,7 @@ class SmootherConfig:
             raise SmootherError("smoother.lag_s must be shorter than smoother.window_s")
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SmootherConfig":
+    def from_dict(cls, d: dict) -> SmootherConfig:
         """From a ``[smoother]`` table; unknown keys are refused by name."""
         names = {f.name for f in fields(cls)}
         bad = sorted(set(d) - names)
@@ -142,7 +141,7 @@ class SmootherConfig:
         return cls(**d)
 
     @classmethod
-    def load(cls, path: str) -> "SmootherConfig":
+    def load(cls, path: str) -> SmootherConfig:
         """From a TOML file with a ``[smoother]`` section (or top-level keys)."""
         import tomllib
 
@@ -274,8 +273,13 @@ class _Problem:
     prior_sigma_nav: NDArray
     gaps: list
     rejected: list
-    counts: dict
     warnings: list
+    cfg: SmootherConfig
+    imu_t_ns: NDArray        # (n,) sample end times used
+    dth_rad: NDArray         # (n, 3) increments used (the sample after a gap scaled to cover it)
+    dv_mps: NDArray
+    dt_nom_s: float
+    fixes_thinned: int
 
 
 def _check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
@@ -352,7 +356,6 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     dt_nom = dt_nom_ns / 1e9
     warnings: list[str] = list(log.warnings)
     rejected: list[dict] = []
-    counts: dict[str, dict] = {}
     t0_ns = int(round(nav.t_s[0] * 1e9)) if (cfg.init == "log" and nav is not None and len(nav)) else int(t[0] - dt_nom_ns)
     n_samp = len(t)
     # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
@@ -372,7 +375,6 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     fix_keep = np.zeros(0, bool)
     if fx is None or len(fx["t_s"]) == 0:
         warnings.append("the log has no fixes: the solution is free-inertial")
-        counts["/fix"] = {"used": 0, "rejected": 0}
     else:
         fix_t = np.asarray(fx["t_s"], float)
         cov = fx["cov_enu_m2"]
@@ -500,11 +502,8 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     zupt = np.nonzero(node_t - t0_ns / 1e9 <= cfg.dock_s + 1e-9)[0] if cfg.dock_s > 0 else np.zeros(0, int)
     prior = np.r_[np.full(2, cfg.init_level_sigma_deg * DEG), cfg.init_heading_sigma_deg * DEG,
                   np.full(3, cfg.init_pos_sigma_m), np.full(3, cfg.init_vel_sigma_mps)]
-    p = _Problem(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
-                 prior, gaps, rejected, counts, warnings)
-    p.counts["_fix_thinned"] = n_thinned
-    p.counts["_dth"], p.counts["_dv"], p.counts["_t"], p.counts["_dt_nom"] = dth, dvv, t, dt_nom
-    return p
+    return _Problem(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
+                    prior, gaps, rejected, warnings, cfg, t, dth, dvv, dt_nom, n_thinned)
 
 
 def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
@@ -513,7 +512,7 @@ def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
     Returns the node states ``C, r, v`` (the starting point of the optimisation) and, per fix,
     its distance from the dead-reckoned position just before the reset, m.
     """
-    dth, dvv, t, dt_nom = p.counts["_dth"], p.counts["_dv"], p.counts["_t"], p.counts["_dt_nom"]
+    dth, dvv, t, dt_nom = p.dth_rad, p.dv_mps, p.imu_t_ns, p.dt_nom_s
     x = strapdown.initial_state(p.x0["r"], p.x0["v"], p.x0["C"])
     gains = np.array(strapdown.HeightAiding().gains())
     N = len(p.node_n)
@@ -539,7 +538,7 @@ def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
         sel = (fix_sample >= k0) & (fix_sample < k1)
         h_ref = h_ref_all[k0:k1] if h_ref_all is not None else np.zeros(k1 - k0)
         # distance of each fix from the dead reckoning, before its reset
-        oi, R, V, Cs, acc = strapdown.run_kernel(
+        _, R, V, Cs, acc = strapdown.run_kernel(
             x, dth[k0:k1], dvv[k0:k1], dt_nom, h_ref, gains, (fix_sample[sel] - k0).astype(np.int64),
             fx["lat"][sel] if len(fix_sample) else np.zeros(0), fx["lon"][sel] if len(fix_sample) else np.zeros(0),
             cfg.coarse_gate_m, 1, k0 + 1)
@@ -580,11 +579,11 @@ class _State:
     z: NDArray
     aux: NDArray
 
-    def retract(self, d: NDArray, L: _Layout) -> "_State":
+    def retract(self, d: NDArray, L: _Layout) -> _State:
         return _State(self.C @ exp_so3(d[:, 0:3]), self.r + d[:, 3:6], self.v + d[:, 6:9],
                       self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux] if L.aux.stop > L.aux.start else self.aux)
 
-    def retract_range(self, d: NDArray, L: _Layout, lo: int) -> "_State":
+    def retract_range(self, d: NDArray, L: _Layout, lo: int) -> _State:
         """A copy with the steps ``d`` (for nodes ``lo, lo + 1, ...``) applied."""
         hi = lo + len(d)
         part = self.sub(lo, hi).retract(d, L)
@@ -592,7 +591,7 @@ class _State:
         out.C[lo:hi], out.r[lo:hi], out.v[lo:hi], out.z[lo:hi], out.aux[lo:hi] = part.C, part.r, part.v, part.z, part.aux
         return out
 
-    def sub(self, a: int, b: int) -> "_State":
+    def sub(self, a: int, b: int) -> _State:
         return _State(self.C[a:b], self.r[a:b], self.v[a:b], self.z[a:b], self.aux[a:b])
 
 
@@ -973,7 +972,6 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
         return smooth_fixed_lag(log, cfg, noise_src, wall0)
     t_a = time.perf_counter()
     p = prepare(log, cfg)
-    p.cfg = cfg
     t_b = time.perf_counter()
     L = _Layout(p)
     x, fix_active, stats = start_state(p, cfg, L)
@@ -1045,7 +1043,7 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
     C_nb = C_ne @ x.C
     Jrpy = _euler_jacobian(C_nb) @ C_nb
     P_a = Jrpy @ cov[:, 0:3, 0:3] @ np.swapaxes(Jrpy, -1, -2)
-    sd = lambda P: np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))  # noqa: E731
+    sd = lambda P: np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2), 0.0))
     Hb = L.H_b
     b6 = x.z @ Hb.T
     Pz = cov[:, L.za.start:L.zg.stop, L.za.start:L.zg.stop]
@@ -1080,10 +1078,10 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
         if kind == "fix" or len(u):
             meas[topic] = {"used": int((~rej).sum()), "rejected": int(rej.sum() + pre_rej)}
     if p.heightm["topic"] == "/depth":
-        meas["/depth"] = {"used": int(len(p.heightm["node"])), "rejected": 0}
-    if p.fixes.get("all_t_s") is not None and p.counts.get("_fix_thinned"):
-        meas["/fix"]["thinned"] = int(p.counts["_fix_thinned"])
-    meas["/imu"] = {"used": int(len(p.counts["_t"])), "rejected": 0, "gaps": len(p.gaps)}
+        meas["/depth"] = {"used": len(p.heightm["node"]), "rejected": 0}
+    if p.fixes_thinned:
+        meas["/fix"]["thinned"] = int(p.fixes_thinned)
+    meas["/imu"] = {"used": len(p.imu_t_ns), "rejected": 0, "gaps": len(p.gaps)}
     rejected.sort(key=lambda r: (r["t_s"], r["topic"]))
 
     # parameters against truth
@@ -1094,7 +1092,7 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
     params = {}
 
     T_rec = float(np.sum(p.pre.dt_s))
-    mean_input = {"accel": p.counts["_dv"].sum(axis=0) / T_rec, "gyro": p.counts["_dth"].sum(axis=0) / T_rec}
+    mean_input = {"accel": p.dv_mps.sum(axis=0) / T_rec, "gyro": p.dth_rad.sum(axis=0) / T_rec}
 
     def bias_truth(sensor: str, axis: int, scale: float):
         """The constant bias the smoother can see: turn-on bias plus scale factor times the mean
@@ -1133,8 +1131,9 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
                                            "prior_sigma": cfg.current_sigma_mps,
                                            "truth": float(cur_truth[a]) if cur_truth else None}
     summary = {
-        "method": cfg.method, "nodes": int(len(p.node_t)), "node_interval_s": cfg.node_interval_s,
+        "method": cfg.method, "nodes": len(p.node_t), "node_interval_s": cfg.node_interval_s,
         "iterations": int(stats["iterations"]), "final_cost": float(stats["cost"]),
+        "final_error": float(stats["cost"]),
         "time_split_s": {k: float(stats.get(k, 0.0)) for k in ("preintegrate_s", "build_s", "graph_s", "solve_s", "marginals_s")},
         "imu_noise_from": noise_src,
         "initial_state_from": p.x0["source"],

@@ -156,11 +156,11 @@ def test_measurement_jacobians_match_finite_differences():
     for f, J in cases:
         np.testing.assert_allclose(J, nav_num(f, C, r, v), atol=1e-5 * max(np.abs(J).max(), 1.0))
     # heading: the position term is left out on purpose (tiny); check the attitude columns
-    fh = lambda C, r, v: M.heading(C, r, np.zeros(n), np.full(n, 1e-3))[0]  # noqa: E731
+    fh = lambda C, r, v: M.heading(C, r, np.zeros(n), np.full(n, 1e-3))[0]
     J = M.heading(C, r, np.zeros(n), np.full(n, 1e-3))[1]
     np.testing.assert_allclose(J[:, :, 0:3], nav_num(fh, C, r, v)[:, :, 0:3], rtol=1e-5, atol=1e-3)
     # log: the auxiliary (current, scale factor) columns
-    fa = lambda a: M.log_speed(C, v, a, np.full(n, 5.0), np.full(n, 0.05), np.array([0, 1, 0, 1]), True)[0]  # noqa: E731
+    fa = lambda a: M.log_speed(C, v, a, np.full(n, 5.0), np.full(n, 0.05), np.array([0, 1, 0, 1]), True)[0]
     Ja = M.log_speed(C, v, aux, np.full(n, 5.0), np.full(n, 0.05), np.array([0, 1, 0, 1]), True)[2]
     num = _fd_check(fa, [aux], 0, 4, [1e-6] * 4, add)
     np.testing.assert_allclose(Ja, num, atol=1e-5 * np.abs(num).max())
