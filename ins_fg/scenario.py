@@ -26,7 +26,13 @@ from .sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "datasets" / "scenarios"
 INS_TYPES = ("strapdown", "semi_analytic", "geometric", "analytic", "esg")
-IMPLEMENTED_INS = ("strapdown",)
+IMPLEMENTED_INS = ("strapdown", "semi_analytic", "geometric", "analytic")
+PLATFORM_INS = ("semi_analytic", "geometric", "analytic")
+LEVEL_PLATFORM_INS = ("semi_analytic", "geometric")
+"""Types whose accelerometers sit on a level platform mechanised in ``ins.azimuth``."""
+NORTH_POINTING_MAX_LAT_DEG = 89.0
+"""A north-pointing platform is refused on a route that goes farther from the equator than this:
+its azimuth torquing rate ``V_E tan(lat) / R`` grows without bound toward the pole."""
 
 
 @dataclass
@@ -67,7 +73,9 @@ class InsCfg:
     """``[ins]``: type, azimuth (north | free | wander), rate_hz (IMU/platform loop, Hz),
     rotation (none | single_axis | single_axis_indexed | dual_axis), rotation_period_s (s),
     rotation_move_s (s), rotation_alternate, nav_rate_hz (output rate, Hz), height_tau_s
-    (height-aiding loop time constant, s)."""
+    (height-aiding loop time constant, s), pickoff_bias_arcsec ([roll, pitch, azimuth] gimbal
+    pick-off biases of the platform types, arcsec), pickoff_noise_arcsec (1-sigma white noise of
+    each pick-off reading, arcsec)."""
 
     type: str = "strapdown"
     azimuth: str = "wander"
@@ -78,6 +86,8 @@ class InsCfg:
     rotation_alternate: bool = True
     nav_rate_hz: float = 1.0
     height_tau_s: float = 100.0
+    pickoff_bias_arcsec: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    pickoff_noise_arcsec: float = 0.0
 
 
 @dataclass
@@ -107,11 +117,20 @@ class FixesCfg:
 
 @dataclass
 class ResetCfg:
-    """``[reset]``: at_fixes (position reset at each accepted fix), gate_m (a fix farther than
-    this from the INS position is not used for a reset, m)."""
+    """``[reset]``: at_fixes (reset at each accepted fix), gate_m (a fix farther than this from the
+    INS position is not used for a reset, m), kind (position: latitude and longitude only; full:
+    position and horizontal velocity), vel_sigma_mps (1-sigma per horizontal axis of the velocity
+    reference a full reset uses, m/s), damping (velocity damping from the log), damping_ratio
+    (zeta of the damped Schuler loop), damping_k2 (the dimensionless gain K2 of DOMAIN.md 5.3;
+    K1 = 2 zeta omega_s sqrt(1 + K2))."""
 
     at_fixes: bool = False
     gate_m: float = 5000.0
+    kind: str = "position"
+    vel_sigma_mps: float = 0.05
+    damping: bool = False
+    damping_ratio: float = 0.5
+    damping_k2: float = 0.0
 
 
 @dataclass
@@ -157,10 +176,12 @@ SECTIONS: dict[str, type] = {
 }
 _VEC_LEN = {"bias_degph": 3, "harmonic_amp_degph": 3, "scale_factor_ppm": 3, "scale_factor_asym_ppm": 3,
             "misalignment_arcsec": 6, "bias_ug": 3, "cross_coupling_ug_per_g2": 3, "pos_error_ned_m": 3,
-            "vel_error_ned_mps": 3, "att_error_deg": 3, "current_ned_mps": 2}
+            "vel_error_ned_mps": 3, "att_error_deg": 3, "current_ned_mps": 2,
+            "mass_unbalance_degph_per_g": 6, "anisoelastic_degph_per_g2": 3, "torquer_scale_factor_ppm": 3,
+            "pickoff_bias_arcsec": 3}
 _ENUMS = {("voyage", "track"): ("great_circle", "rhumb"), ("ins", "type"): INS_TYPES,
           ("ins", "azimuth"): ("north", "free", "wander"), ("ins", "rotation"): MODES,
-          ("gyro", "model"): ("rlg", "floated"), ("accel", "model"): ("pendulous", "axial", "string"),
+          ("gyro", "model"): ("rlg", "floated", "esg"), ("reset", "kind"): ("position", "full"), ("accel", "model"): ("pendulous", "axial", "string"),
           ("fixes", "kind"): ("gnss", "celestial", "radio", "radar"), ("log", "kind"): ("em", "doppler"),
           ("heading", "kind"): ("gyrocompass", "gnss"), ("height", "source"): ("sea_level", "depth_gauge"),
           ("gyro", "preset"): tuple(GYRO_PRESETS), ("accel", "preset"): tuple(ACCEL_PRESETS)}
@@ -391,10 +412,79 @@ def validate(sc: Scenario) -> None:
             raise _err(f"{sec}.markov_tau_h", f"expected > 0, got {obj.markov_tau_h}")
     if g.harmonic_period_h <= 0:
         raise _err("gyro.harmonic_period_h", "expected > 0")
+    if g.model == "esg" and ins.type != "esg":
+        raise _err("gyro.model", f"electrostatic gyros ('esg') are unconstrained rotors read optically: only the esg INS "
+                                 f"uses them, not a {ins.type} INS")
     if g.model != "rlg" and ins.type == "strapdown":
         raise _err("gyro.model", f"a strapdown INS uses ring laser gyros ('rlg'), not {g.model!r}")
-    if a.model != "pendulous":
-        raise _err("accel.model", f"{a.model!r} accelerometer dynamics are not modelled yet; available: pendulous")
+    if g.model != "floated":
+        for key in ("mass_unbalance_degph_per_g", "anisoelastic_degph_per_g2"):
+            if any(getattr(g, key)):
+                raise _err(f"gyro.{key}", f"applies to floated gyros (gyro.model = 'floated'), not {g.model!r}")
+    if ins.type == "strapdown" and any(g.torquer_scale_factor_ppm):
+        raise _err("gyro.torquer_scale_factor_ppm", "a strapdown INS has no torqued gyros; use gyro.scale_factor_ppm")
+    if ins.type in PLATFORM_INS:
+        if g.lock_in_degph > 0 and not g.dither:
+            raise _err("gyro.lock_in_degph", "an undithered laser gyro is locked in at a platform's Earth-rate "
+                                             "torquing rates; set gyro.dither = true or use gyro.model = 'floated'")
+        if g.quantum_arcsec > 0:
+            raise _err("gyro.quantum_arcsec", "a platform's gyros are nulled by servos, not pulse-counted; "
+                                              "the pulse weight applies to the strapdown INS")
+        if ins.rotation != "none":
+            raise _err("ins.rotation", "rotation modulation is a strapdown technique; a gimballed platform is not indexed here")
+    if not a.natural_freq_hz > 0:
+        raise _err("accel.natural_freq_hz", f"expected a natural frequency > 0 Hz, got {a.natural_freq_hz}")
+    if a.damping_ratio < 0:
+        raise _err("accel.damping_ratio", f"expected a damping ratio >= 0, got {a.damping_ratio}")
+    if a.model == "axial" and a.damping_ratio == 0:
+        raise _err("accel.damping_ratio", "an undamped axial accelerometer rings for ever; expected > 0")
+    if a.model != "pendulous" and any(a.cross_coupling_ug_per_g2):
+        raise _err("accel.cross_coupling_ug_per_g2", f"applies to pendulous accelerometers, not {a.model!r}")
+    if not a.string_f0_hz > 0:
+        raise _err("accel.string_f0_hz", f"expected > 0 Hz, got {a.string_f0_hz}")
+    if not a.string_scale_hz_per_g > 0:
+        raise _err("accel.string_scale_hz_per_g", f"expected > 0 Hz/g, got {a.string_scale_hz_per_g}")
+    if a.model == "string" and 2.0 * a.string_scale_hz_per_g / a.string_f0_hz * 20.0 >= 1.0:
+        raise _err("accel.string_scale_hz_per_g", f"{a.string_scale_hz_per_g} Hz/g on a {a.string_f0_hz} Hz string "
+                                                  "slackens a string below 20 g; expected 2 S / f0 < 1/20 per g")
+    for key in ("pickoff_noise_arcsec",):
+        if getattr(ins, key) < 0:
+            raise _err(f"ins.{key}", f"expected >= 0, got {getattr(ins, key)}")
+    r = sc.reset
+    if r.vel_sigma_mps < 0:
+        raise _err("reset.vel_sigma_mps", f"expected >= 0, got {r.vel_sigma_mps}")
+    if r.damping_ratio < 0:
+        raise _err("reset.damping_ratio", f"expected a damping ratio >= 0, got {r.damping_ratio}")
+    if r.damping_k2 < 0:
+        raise _err("reset.damping_k2", f"expected K2 >= 0, got {r.damping_k2}")
+    if r.damping and not sc.log.enabled:
+        raise _err("reset.damping", "velocity damping needs a log: set log.enabled = true")
+    if ins.type in LEVEL_PLATFORM_INS and ins.azimuth == "north":
+        top = route_max_abs_lat_deg(v.route, v.track)
+        if top > NORTH_POINTING_MAX_LAT_DEG:
+            raise _err("ins.azimuth", f"a north-pointing platform cannot follow this route: it reaches {top:.3f} deg "
+                                      f"latitude, beyond {NORTH_POINTING_MAX_LAT_DEG} deg, where the azimuth torquing "
+                                      "rate V_E tan(lat)/R grows without bound; use ins.azimuth = 'free' or 'wander'")
+
+
+def route_max_abs_lat_deg(route: list, track: str = "great_circle") -> float:
+    """Largest |latitude| a route's legs reach, deg (great-circle legs sampled finely; a rhumb
+    line's latitude is monotonic, so its end points bound it)."""
+    pts = [(float(a), float(b)) for a, b in route]
+    top = max(abs(p[0]) for p in pts)
+    if track != "great_circle":
+        return top
+    d = math.pi / 180.0
+    for (la0, lo0), (la1, lo1) in zip(pts[:-1], pts[1:]):
+        u0 = (math.cos(la0 * d) * math.cos(lo0 * d), math.cos(la0 * d) * math.sin(lo0 * d), math.sin(la0 * d))
+        u1 = (math.cos(la1 * d) * math.cos(lo1 * d), math.cos(la1 * d) * math.sin(lo1 * d), math.sin(la1 * d))
+        for k in range(1, 2000):
+            s = k / 2000.0
+            p = [(1 - s) * a + s * b for a, b in zip(u0, u1)]
+            nrm = math.sqrt(sum(x * x for x in p))
+            if nrm > 0:
+                top = max(top, abs(math.degrees(math.asin(max(-1.0, min(1.0, p[2] / nrm))))))
+    return top
 
 
 def load(source: str | Path, seed: int | None = None) -> Scenario:

@@ -16,13 +16,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from . import __version__, aiding, frames, imu
+from . import __version__, aiding, earth, frames, imu
+from .errors import ScenarioError
 from .ins import strapdown
+from .ins.platform import PlatformINS, damping_gains
 from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, LogWriter
 from .modulation import Modulation
-from .scenario import Scenario
+from .scenario import LEVEL_PLATFORM_INS, NORTH_POINTING_MAX_LAT_DEG, PLATFORM_INS, Scenario
 from .sensors import build_accel, build_gyro
-from .units import DEG
+from .units import ARCSEC, DEG, PPM
 from .voyage import Route, SeaState, Trajectory, generate
 
 BLOCK_S = 3600.0
@@ -56,6 +58,8 @@ class SimulationResult:
     ins: NavOutput
     fixes: aiding.Fixes
     summary: dict = field(default_factory=dict)
+    ins_state: dict | None = None
+    """Platform types: the ``/ins/state`` fields at the nav rate (``t_ns`` and arrays), else None."""
 
 
 def build_truth(sc: Scenario, rng: np.random.Generator) -> Trajectory:
@@ -89,6 +93,48 @@ def _initial_ins_state(sc: Scenario, traj: Trajectory, C_bs0: NDArray) -> NDArra
     return strapdown.initial_state(r, v, C_eb @ C_bs0)
 
 
+def _initial_platform(sc: Scenario, traj: Trajectory, gyro, accel, rng: np.random.Generator) -> PlatformINS:
+    """A platform INS at t = 0: truth plus the ``[init]`` errors (velocity in the INS's own level frame)."""
+    st = traj.evaluate(np.array([0.0]))
+    lat, lon, h = frames.lla_from_ecef(st.r_e_m[0])
+    C_en_true = frames.C_en(lat, lon)
+    r = st.r_e_m[0] + C_en_true @ np.asarray(sc.init.pos_error_ned_m)
+    v_n = C_en_true.T @ st.v_e_mps[0] + np.asarray(sc.init.vel_error_ned_mps)
+    damping = None
+    if sc.reset.damping:
+        damping = damping_gains(sc.reset.damping_ratio, sc.reset.damping_k2, float(lat))
+    return PlatformINS(sc.ins.type, sc.ins.azimuth, traj, sc.dt_ns / 1e9, gyro, accel, r, v_n,
+                       np.asarray(sc.init.att_error_deg) * DEG, sc.ins.height_tau_s,
+                       np.asarray(sc.gyro.torquer_scale_factor_ppm, float) * PPM,
+                       np.asarray(sc.ins.pickoff_bias_arcsec, float) * ARCSEC, sc.ins.pickoff_noise_arcsec * ARCSEC,
+                       rng, damping)
+
+
+def _check_route_for_azimuth(sc: Scenario, traj: Trajectory) -> None:
+    """The sailed route (which may run on past the last waypoint) against a north-pointing platform."""
+    if sc.ins.type in LEVEL_PLATFORM_INS and sc.ins.azimuth == "north":
+        lat, _, _ = frames.lla_from_ecef(traj.p_m)
+        top = float(np.abs(lat).max() / DEG)
+        if top > NORTH_POINTING_MAX_LAT_DEG:
+            raise ScenarioError(
+                f"scenario key 'ins.azimuth': a north-pointing platform cannot follow this voyage: it reaches "
+                f"{top:.3f} deg latitude, beyond {NORTH_POINTING_MAX_LAT_DEG} deg, where the azimuth torquing rate "
+                "V_E tan(lat)/R grows without bound; use ins.azimuth = 'free' or 'wander'")
+
+
+def _log_inputs(logm, sel: NDArray, dt_ns: int, k0: int) -> dict:
+    """Log velocities whose samples fall in a block, for damping (hull axes)."""
+    if logm is None or not sel.any():
+        return {"idx": np.zeros(0, np.int64), "vel_b_mps": np.zeros((0, 3)), "C_eb": np.zeros((0, 3, 3))}
+    t = logm["t_ns"][sel]
+    vb = np.zeros((len(t), 3))
+    vb[:, 0] = logm["vel_fwd_mps"][sel]
+    stbd = logm["vel_stbd_mps"][sel]
+    vb[:, 1] = np.where(np.isnan(stbd), 0.0, stbd)
+    idx = np.maximum(t // dt_ns - 1, 0) - k0
+    return {"idx": idx.astype(np.int64), "vel_b_mps": vb, "t_ns": t}
+
+
 def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = False) -> SimulationResult:
     """Run a scenario; optionally write its voyage log.
 
@@ -109,7 +155,10 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
     t_wall = time.perf_counter()
     root = np.random.default_rng(sc.seed)
     r_sea, r_gyro, r_accel, r_fix, r_log, r_head, r_depth = root.spawn(7)
+    r_pick, r_vref = root.spawn(2)
     traj = build_truth(sc, r_sea)
+    _check_route_for_azimuth(sc, traj)
+    platform = sc.ins.type in PLATFORM_INS
     dt_ns = sc.dt_ns
     dt = dt_ns / 1e9
     n_samples = int(round(sc.duration_s * 1e9)) // dt_ns
@@ -124,14 +173,25 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
     depth = aiding.generate_depth(traj, sc.height, dt_ns, r_depth) if sc.height.source == "depth_gauge" else None
 
     C_bs0 = mod.evaluate(np.array([0.0]), traj.duration_s)[0][0] if mod else np.eye(3)
-    x = _initial_ins_state(sc, traj, C_bs0)
+    if platform:
+        pins = _initial_platform(sc, traj, gyro, accel, r_pick)
+    else:
+        x = _initial_ins_state(sc, traj, C_bs0)
     gains = np.array(strapdown.HeightAiding(sc.ins.height_tau_s).gains())
+    full_reset = sc.reset.kind == "full"
+    fix_vel_e = _fix_velocity_refs(traj, fixes, sc.reset.vel_sigma_mps, r_vref) if (sc.reset.at_fixes and full_reset) \
+        else np.zeros((len(fixes.t_ns), 3))
+    damp_on = sc.reset.damping
+    K1, K2 = damping_gains(sc.reset.damping_ratio, sc.reset.damping_k2,
+                           float(frames.lla_from_ecef(traj.p_m[0])[0])) if damp_on else (0.0, 0.0)
+    vref_state = np.zeros(4)
+    log_k = (logm["t_ns"] // dt_ns - 1) if (logm is not None and damp_on) else None
     enc_th, enc_v = CountEncoder(Q_DTHETA_RAD), CountEncoder(Q_DV_MPS)
     fix_idx = fixes.t_ns // dt_ns - 1  # reset after the sample that ends at the fix time
     resets_accepted = np.zeros(len(fixes.t_ns), bool)
 
     writer = LogWriter(out_path, sc.start_ns) if out_path is not None else None
-    truth_parts, ins_parts = [], []
+    truth_parts, ins_parts, state_parts = [], [], []
     block = int(round(BLOCK_S / dt))
     block -= block % max(out_every, 100)
     block = max(block, max(out_every, 100))
@@ -144,30 +204,55 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
             kk = np.arange(k0 + 1, k1 + 1, dtype=np.int64)
             t_ns = kk * dt_ns
             t_s = t_ns / 1e9
-            ideal = imu.ideal_increments(traj, t_s, dt, mod)
-            c_th = enc_th.encode(gyro.corrupt(ideal.dtheta_rad, t_s, dt))
-            c_v = enc_v.encode(accel.corrupt(ideal.dv_mps, t_s, dt))
-            dth = c_th * Q_DTHETA_RAD
-            dv = c_v * Q_DV_MPS
             if depth is not None:
                 j = np.clip(np.searchsorted(depth["t_ns"], t_ns, side="right") - 1, 0, None)
                 h_ref = -depth["depth_m"][j]
             else:
                 h_ref = np.full(len(kk), -sc.voyage.depth_m)
             sel = (fix_idx >= k0) & (fix_idx < k1) if sc.reset.at_fixes else np.zeros(len(fix_idx), bool)
-            oi, R, V, C_es, acc = strapdown.run_kernel(
-                x, dth, dv, dt, h_ref, gains, (fix_idx[sel] - k0).astype(np.int64), fixes.lat_rad[sel],
-                fixes.lon_rad[sel], sc.reset.gate_m, out_every, k0 + 1)
+            lsel = ((np.maximum(log_k, 0) >= k0) & (np.maximum(log_k, 0) < k1)) if log_k is not None else np.zeros(0, bool)
+            lin = _log_inputs(logm if damp_on else None, lsel, dt_ns, k0)
+            state = None
+            if platform:
+                if len(lin["idx"]):
+                    lin["C_eb"] = traj.evaluate(lin.pop("t_ns") / 1e9).C_eb
+                res_in = {"idx": (fix_idx[sel] - k0).astype(np.int64), "lat_rad": fixes.lat_rad[sel],
+                          "lon_rad": fixes.lon_rad[sel], "vel_e_mps": fix_vel_e[sel], "full": full_reset,
+                          "gate_m": sc.reset.gate_m}
+                blk, C_eb_true = pins.run_block(k0, t_ns, h_ref, out_every, res_in, lin, Q_DTHETA_RAD, Q_DV_MPS)
+                c_th, c_v = blk.counts_th, blk.counts_dv
+                oi, R, V, C_eb, acc = blk.out_idx, blk.r_e_m, blk.v_e_mps, blk.C_eb, blk.accepted
+                state = blk.state
+            else:
+                ideal = imu.ideal_increments(traj, t_s, dt, mod)
+                c_th = enc_th.encode(gyro.corrupt(ideal.dtheta_rad, t_s, dt))
+                c_v = enc_v.encode(accel.corrupt(ideal.dv_mps, t_s, dt))
+                dth = c_th * Q_DTHETA_RAD
+                dv = c_v * Q_DV_MPS
+                if len(lin["idx"]):
+                    lt = lin.pop("t_ns") / 1e9
+                    C_sb = np.swapaxes(mod.evaluate(lt, traj.duration_s)[0], -1, -2) if mod is not None \
+                        else np.repeat(np.eye(3)[None], len(lt), 0)
+                else:
+                    C_sb = np.zeros((0, 3, 3))
+                oi, R, V, C_es, acc = strapdown.run_kernel(
+                    x, dth, dv, dt, h_ref, gains, (fix_idx[sel] - k0).astype(np.int64), fixes.lat_rad[sel],
+                    fixes.lon_rad[sel], sc.reset.gate_m, out_every, k0 + 1, np.ascontiguousarray(fix_vel_e[sel]),
+                    full_reset, damp_on, K1, K2, lin["idx"], np.ascontiguousarray(lin["vel_b_mps"]),
+                    np.ascontiguousarray(C_sb), vref_state)
             resets_accepted[sel] = acc
             to_ns = t_ns[oi]
-            if mod is not None:
-                C_bs = mod.evaluate(to_ns / 1e9, traj.duration_s)[0]
-                C_eb = C_es @ np.swapaxes(C_bs, -1, -2)
-            else:
-                C_eb = C_es
+            if not platform:
+                if mod is not None:
+                    C_bs = mod.evaluate(to_ns / 1e9, traj.duration_s)[0]
+                    C_eb = C_es @ np.swapaxes(C_bs, -1, -2)
+                else:
+                    C_eb = C_es
             tru = traj.evaluate(to_ns / 1e9)
             truth_parts.append(NavOutput(to_ns, tru.r_e_m, tru.v_e_mps, tru.C_eb))
             ins_parts.append(NavOutput(to_ns, R, V, C_eb))
+            if state is not None:
+                state_parts.append({"t_ns": to_ns, **state})
             if writer is not None:
                 # interleave topics minute by minute so the log is time-ordered for streaming
                 geo = {"/truth/nav": truth_parts[-1].geodetic(), "/ins/nav": ins_parts[-1].geodetic()}
@@ -180,6 +265,8 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
                     m = (to_ns > lo) & (to_ns <= hi)
                     for topic, g in geo.items():
                         writer.write_nav(topic, to_ns[m], *(x[m] for x in g))
+                    if state is not None:
+                        writer.write_ins_state(to_ns[m], {k_: a_[m] for k_, a_ in state.items()})
             bar.update(k1 - k0)
         bar.close()
         truth = _cat(truth_parts)
@@ -207,7 +294,22 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
             writer.abort(e)
         raise
     summary["wall_s"] = time.perf_counter() - t_wall
-    return SimulationResult(sc, truth, ins, fixes, summary)
+    ins_state = None
+    if state_parts:
+        ins_state = {k_: np.concatenate([p[k_] for p in state_parts]) for k_ in state_parts[0]}
+    return SimulationResult(sc, truth, ins, fixes, summary, ins_state)
+
+
+def _fix_velocity_refs(traj: Trajectory, fixes: aiding.Fixes, sigma_mps: float, rng: np.random.Generator) -> NDArray:
+    """Velocity references (ECEF, m/s) of full resets: the true velocity plus N(0, sigma) north and east."""
+    n = len(fixes.t_ns)
+    if n == 0:
+        return np.zeros((0, 3))
+    st = traj.evaluate(fixes.t_ns / 1e9)
+    lat, lon, _ = frames.lla_from_ecef(st.r_e_m)
+    noise = np.zeros((n, 3))
+    noise[:, :2] = sigma_mps * rng.standard_normal((n, 2))
+    return st.v_e_mps + np.einsum("nij,nj->ni", frames.C_en(lat, lon), noise)
 
 
 def _cat(parts: list[NavOutput]) -> NavOutput:

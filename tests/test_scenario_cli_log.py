@@ -26,7 +26,7 @@ from ins_fg.scenario import load, loads, parse_duration_s
     ("[voyage]\nduration_h = 1\n[ins]\ntype = 'esg'\n", "ins.type"),
     ("[voyage]\nduration_h = 1\n[gyro]\nbias_degph = [1, 2]\n", "gyro.bias_degph"),
     ("[voyage]\nduration_h = 1\n[vessel]\nx = 1\n", "vessel"),
-    ("[voyage]\nduration_h = 1\n[accel]\nmodel = 'string'\n", "accel.model"),
+    ("[voyage]\nduration_h = 1\n[accel]\nmodel = 'magnetic'\n", "accel.model"),
     ("[voyage]\nduration_h = 1\n[gyro]\nmodel = 'floated'\n", "gyro.model"),
 ])
 def test_bad_scenarios_name_the_key(text, key):

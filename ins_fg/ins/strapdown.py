@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import frames
-from ..earth import OMEGA_IE_RADPS, R_MEAN_M, normal_gravity_mps2
+from ..earth import A_M, E2, OMEGA_IE_RADPS, R_MEAN_M, normal_gravity_mps2
 
 _geo = frames.geodetic_from_xyz
 _xyz = frames.xyz_from_geodetic
@@ -91,7 +91,8 @@ def _expm(p0, p1, p2):
 
 
 @numba.njit(cache=True)
-def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, reset_gate_m, out_every, out_offset):
+def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, reset_gate_m, out_every, out_offset,
+               reset_vel_e, reset_full, damp_on, K1, K2, log_idx, log_vb, log_Csb, vref_state):
     """Advance the state ``x`` (in place) through a block of increments.
 
     Parameters
@@ -106,6 +107,14 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
     reset_gate_m : float, a reset farther than this from the INS position is refused, m.
     out_every : int, output decimation; outputs after samples with (i + out_offset) % out_every == 0.
     out_offset : int
+    reset_vel_e : (m, 3) ECEF velocity references of the resets; reset_full : bool, a full reset
+        also replaces the horizontal velocity.
+    damp_on : bool; K1 (1/s), K2 velocity-damping gains (DOMAIN.md 5.3): the horizontal velocity
+        rate gets ``-K1 (v - v_ref)`` and the attitude is turned by the transport rate of
+        ``K2 (v - v_ref)``.
+    log_idx : (l,) sample indices after which a log velocity arrives; log_vb (l, 3) hull-axis
+        log velocity; log_Csb (l, 3, 3) hull -> sensor rotation then.
+    vref_state : (4,) the held damping reference (ECEF, m/s) and a validity flag; in place.
 
     Returns
     -------
@@ -134,7 +143,10 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
     a_corr = x[_HL]
     j_out = 0
     j_res = 0
+    j_log = 0
     accepted = np.zeros(reset_idx.shape[0], np.bool_)
+    vref = vref_state[0:3].copy()
+    have_vref = vref_state[3] > 0.5
     for i in range(n):
         t0, t1, t2 = dth[i, 0], dth[i, 1], dth[i, 2]
         u0, u1, u2 = dv[i, 0], dv[i, 1], dv[i, 2]
@@ -172,6 +184,20 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
         nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
         nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
         nv2 = v[2] + e2 + gz * dt + av * up2
+        if damp_on and have_vref:
+            d0, d1, d2 = vm0 - vref[0], vm1 - vref[1], vm2 - vref[2]
+            du = d0 * up0 + d1 * up1 + d2 * up2
+            d0, d1, d2 = d0 - du * up0, d1 - du * up1, d2 - du * up2
+            nv0 -= K1 * d0 * dt
+            nv1 -= K1 * d1 * dt
+            nv2 -= K1 * d2 * dt
+            dn = -sl * co * d0 - sl * so * d1 + cl * d2
+            de = -so * d0 + co * d1
+            R_E = A_M / np.sqrt(1.0 - E2 * sl * sl)
+            R_N = R_E * (1.0 - E2) / (1.0 - E2 * sl * sl)
+            rn, re = K2 * de / (R_E + h), -K2 * dn / (R_N + h)
+            Xd = _expm(-(-sl * co * rn - so * re) * dt, -(-sl * so * rn + co * re) * dt, -(cl * rn) * dt)
+            C = Xd @ C
         a_corr += k3 * dh * dt
         r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
         r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
@@ -209,8 +235,23 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
                     vv = Rr @ v
                     v[0], v[1], v[2] = vv[0], vv[1], vv[2]
                 r[0], r[1], r[2] = xx, yy, zz
+                if reset_full:
+                    la1, lo1 = reset_lat[j_res], reset_lon[j_res]
+                    q0, q1, q2 = np.cos(la1) * np.cos(lo1), np.cos(la1) * np.sin(lo1), np.sin(la1)
+                    vu = v[0] * q0 + v[1] * q1 + v[2] * q2
+                    ru = reset_vel_e[j_res, 0] * q0 + reset_vel_e[j_res, 1] * q1 + reset_vel_e[j_res, 2] * q2
+                    v[0] = reset_vel_e[j_res, 0] + (vu - ru) * q0
+                    v[1] = reset_vel_e[j_res, 1] + (vu - ru) * q1
+                    v[2] = reset_vel_e[j_res, 2] + (vu - ru) * q2
                 accepted[j_res] = True
             j_res += 1
+        while j_log < log_idx.shape[0] and log_idx[j_log] == i:
+            # hull-axis log velocity -> sensor axes -> ECEF with the computed attitude
+            vs = log_Csb[j_log] @ log_vb[j_log]
+            ve = C @ vs
+            vref[0], vref[1], vref[2] = ve[0], ve[1], ve[2]
+            have_vref = True
+            j_log += 1
         if (i + out_offset) % out_every == 0:
             out_idx[j_out] = i
             R[j_out] = r
@@ -223,4 +264,6 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
     x[_DTH:_DTH + 3] = pth
     x[_DV:_DV + 3] = pdv
     x[_HL] = a_corr
+    vref_state[0:3] = vref
+    vref_state[3] = 1.0 if have_vref else 0.0
     return out_idx, R, V, Cout, accepted

@@ -16,6 +16,11 @@ Topics
     before compression.
 ``/log``, ``/heading``, ``/depth``
     JSON: ``ins_fg.LogSpeed``, ``ins_fg.Heading``, ``ins_fg.Depth``.
+``/ins/state``
+    JSON, schema ``ins_fg.InsState`` (platform INS types): ``t_s``, ``phi_ned_rad`` [3] (indicated
+    level frame against the true one: vertical errors and azimuth error), ``psi_ned_rad`` [3]
+    (true platform against the computer's model of it), ``wander_deg`` (level types),
+    ``gyro_error_degph`` [3], ``accel_error_ug`` [3]; see docs/log_format.md.
 
 Metadata record ``ins_fg.run``: ``scenario_toml`` (the resolved scenario, enough to re-run it),
 ``seed``, ``ins_fg_version``, ``truth_parameters_json`` (the drawn sensor values),
@@ -74,6 +79,7 @@ SIMPLE_SCHEMAS = {
     "ins_fg.LogSpeed": ["t_s", "kind", "vel_fwd_mps", "vel_stbd_mps", "sigma_mps"],
     "ins_fg.Heading": ["t_s", "kind", "heading_deg", "sigma_deg"],
     "ins_fg.Depth": ["t_s", "depth_m", "sigma_m"],
+    "ins_fg.InsState": ["t_s", "phi_ned_rad", "psi_ned_rad", "wander_deg", "gyro_error_degph", "accel_error_ug"],
 }
 
 IMU_SCHEMA_TEXT = b"""ins_fg.ImuBlock v1 (little-endian)
@@ -213,6 +219,16 @@ class LogWriter:
             for k, x in ex.items():
                 rec[k] = x[i]
             self._put(topic, "ins_fg.NavSolution", int(tn), json.dumps(rec, separators=(",", ":")).encode())
+
+    def write_ins_state(self, t_ns: NDArray, fields: dict[str, NDArray], topic: str = "/ins/state") -> None:
+        """Write ``ins_fg.InsState`` messages: one per time, each field an (n,) or (n, k) array."""
+        t_s = np.asarray(t_ns, np.int64) / 1e9
+        cols = {k: np.asarray(v).tolist() for k, v in fields.items() if k != "t_ns"}
+        for i, tn in enumerate(t_ns):
+            rec = {"t_s": t_s[i]}
+            for k, x in cols.items():
+                rec[k] = x[i]
+            self._put(topic, "ins_fg.InsState", int(tn), json.dumps(rec, separators=(",", ":")).encode())
 
     def write_fixes(self, topic: str, t_ns: NDArray, lat_deg: NDArray, lon_deg: NDArray, height_m: NDArray,
                     cov_enu_m2: NDArray, kind: list[str] | str) -> None:

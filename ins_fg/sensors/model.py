@@ -3,7 +3,8 @@
 A configuration (:class:`GyroConfig`, :class:`AccelConfig`) holds what a scenario says, in the
 units of its key names. :func:`build_gyro` and :func:`build_accel` draw the random turn-on values
 from an explicit generator and return a :class:`SensorModel`: an ordered list of terms applied
-to the ideal increments. Order: misalignment, scale factor, lock-in or cross-coupling (act on
+to the ideal increments. Order: misalignment, axial dynamics (axial accelerometers), scale factor,
+floated-gyro g-sensitive drift, lock-in, pendulous cross-coupling or string non-linearity (act on
 the true input), then bias, Markov, random walk, harmonic and white noise, and quantisation last.
 """
 from __future__ import annotations
@@ -15,6 +16,10 @@ from numpy.typing import NDArray
 
 from ..units import ARCSEC, DEG_PER_H, DEG_PER_H_RTH, DEG_PER_RTH, G0, HOUR, MICRO_G, PPM, UG_PER_RTHZ
 from . import terms as T
+from .accel_dynamics import AxialDynamics, VibratingString
+from .floated_gyro import GSensitiveDrift
+
+_ADDITIVE = (T.ConstantBias, T.Markov, T.RandomWalk, T.Harmonic, T.WhiteNoise)
 
 
 def _vec3(v) -> NDArray:
@@ -31,7 +36,8 @@ class GyroConfig:
     preset : str
         Name of the grade the values were started from.
     model : str
-        ``"rlg"`` (ring laser, default) or ``"floated"`` (platform INS types, issue 4).
+        ``"rlg"`` (ring laser, default), ``"floated"`` (floated integrating gyro, platform INS
+        types only) or ``"esg"`` (electrostatic gyro, the ESG INS only).
     bias_degph : (3,) fixed bias, deg/h.
     bias_sigma_degph : 1-sigma of the random turn-on bias per axis, deg/h.
     arw_deg_rth : angle random walk, deg/sqrt(h).
@@ -44,6 +50,11 @@ class GyroConfig:
     lock_in_degph : laser-gyro lock-in threshold, deg/h.
     dither : bool, mechanical dither on (removes the dead band).
     dither_arw_deg_rth : residual random walk of dither, deg/sqrt(h).
+    mass_unbalance_degph_per_g (6,) : floated gyro mass-unbalance drift per g of specific force,
+        [x_input, x_spin, y_input, y_spin, z_input, z_spin], deg/h per g (spin axes z, z, x).
+    anisoelastic_degph_per_g2 (3,) : floated gyro anisoelastic drift per g^2 of ``f_I f_S``, deg/h/g^2.
+    torquer_scale_factor_ppm (3,) : platform gyro torquer scale-factor error, ppm: the platform
+        turns at (1 + k) times the commanded rate.
     """
 
     preset: str = "perfect"
@@ -63,6 +74,9 @@ class GyroConfig:
     lock_in_degph: float = 0.0
     dither: bool = True
     dither_arw_deg_rth: float = 0.0
+    mass_unbalance_degph_per_g: list = field(default_factory=lambda: [0.0] * 6)
+    anisoelastic_degph_per_g2: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    torquer_scale_factor_ppm: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 @dataclass
@@ -74,7 +88,8 @@ class AccelConfig:
     preset : str
         Name of the grade the values were started from.
     model : str
-        ``"pendulous"`` (default), ``"axial"`` or ``"string"`` (issue 4 adds their dynamics).
+        ``"pendulous"`` (default; cross-coupling along the pendulum arm), ``"axial"`` (spring-mass,
+        second-order dynamics) or ``"string"`` (vibrating string, frequency output).
     bias_ug (3,), bias_sigma_ug : fixed bias and 1-sigma random turn-on bias, micro-g.
     vrw_ug_rthz : velocity random walk (white noise density), micro-g/sqrt(Hz).
     markov_sigma_ug, markov_tau_h : first-order Markov bias, micro-g and h.
@@ -82,6 +97,10 @@ class AccelConfig:
     misalignment_arcsec (6,) : [xy, xz, yx, yz, zx, zy], arcsec.
     quantum_mps : velocity pulse weight, m/s (0 = none).
     cross_coupling_ug_per_g2 (3,) : pendulous cross-coupling, micro-g/g^2.
+    natural_freq_hz, damping_ratio : axial spring-mass natural frequency (Hz, > 0) and damping
+        ratio (>= 0).
+    string_f0_hz, string_scale_hz_per_g, string_differential : vibrating-string unloaded frequency
+        (Hz), scale factor (Hz per g) and whether each axis is a differential pair.
     """
 
     preset: str = "perfect"
@@ -95,6 +114,11 @@ class AccelConfig:
     misalignment_arcsec: list = field(default_factory=lambda: [0.0] * 6)
     quantum_mps: float = 0.0
     cross_coupling_ug_per_g2: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    natural_freq_hz: float = 300.0
+    damping_ratio: float = 0.7
+    string_f0_hz: float = 40000.0
+    string_scale_hz_per_g: float = 400.0
+    string_differential: bool = True
 
 
 def config_fields(cls) -> dict[str, type]:
@@ -133,10 +157,24 @@ class SensorModel:
         """True when no term is active."""
         return not self.terms
 
-    def corrupt(self, x: NDArray, t_s: NDArray, dt_s: float) -> NDArray:
-        """Measured increments for a block of ideal increments (n, 3) ending at ``t_s``."""
+    @property
+    def input_dependent(self) -> bool:
+        """True when some term depends on the input or on the specific force (not purely additive)."""
+        return any(not isinstance(t, _ADDITIVE) for t in self.terms)
+
+    def corrupt(self, x: NDArray, t_s: NDArray, dt_s: float, f_mps2: NDArray | None = None) -> NDArray:
+        """Measured increments for a block of ideal increments (n, 3) ending at ``t_s``.
+
+        ``f_mps2`` (n, 3) is the specific force in the triad's axes, m/s^2; terms that are
+        g-sensitive (floated gyro) need it.
+        """
         for term in self.terms:
-            x = term.apply(x, t_s, dt_s)
+            if getattr(term, "needs_force", False):
+                if f_mps2 is None:
+                    raise ValueError(f"{self.name} model has a g-sensitive term: pass f_mps2 (n, 3)")
+                x = term.apply_force(x, t_s, dt_s, f_mps2)
+            else:
+                x = term.apply(x, t_s, dt_s)
         return x
 
     def truth(self) -> dict:
@@ -154,6 +192,11 @@ def build_gyro(cfg: GyroConfig, rng: np.random.Generator) -> SensorModel:
     sf, asym = _vec3(cfg.scale_factor_ppm) * PPM, _vec3(cfg.scale_factor_asym_ppm) * PPM
     if np.any(sf) or np.any(asym):
         terms.append(T.ScaleFactor(sf, asym))
+    if cfg.model == "floated":
+        mu = np.broadcast_to(np.asarray(cfg.mass_unbalance_degph_per_g, float), (6,)) * DEG_PER_H / G0
+        an = _vec3(cfg.anisoelastic_degph_per_g2) * DEG_PER_H / G0**2
+        if np.any(mu) or np.any(an):
+            terms.append(GSensitiveDrift(mu[0::2].copy(), mu[1::2].copy(), an))
     s_lock = next(streams)
     if cfg.lock_in_degph > 0:
         terms.append(T.LockIn(cfg.lock_in_degph * DEG_PER_H, cfg.dither, cfg.dither_arw_deg_rth * DEG_PER_RTH, s_lock))
@@ -186,12 +229,16 @@ def build_accel(cfg: AccelConfig, rng: np.random.Generator) -> SensorModel:
     M = _misalignment(cfg.misalignment_arcsec)
     if np.any(M):
         terms.append(T.Misalignment(M))
+    if cfg.model == "axial":
+        terms.append(AxialDynamics(2.0 * np.pi * cfg.natural_freq_hz, cfg.damping_ratio))
     sf = _vec3(cfg.scale_factor_ppm) * PPM
     if np.any(sf):
         terms.append(T.ScaleFactor(sf, np.zeros(3)))
     cc = _vec3(cfg.cross_coupling_ug_per_g2) * MICRO_G / G0**2
     if np.any(cc):
         terms.append(T.CrossCoupling(cc))
+    if cfg.model == "string":
+        terms.append(VibratingString(cfg.string_f0_hz, cfg.string_scale_hz_per_g / G0, cfg.string_differential))
     s_bias = next(streams)
     b = _vec3(cfg.bias_ug) * MICRO_G + cfg.bias_sigma_ug * MICRO_G * s_bias.standard_normal(3)
     if np.any(b):

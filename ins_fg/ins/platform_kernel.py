@@ -1,0 +1,522 @@
+"""Numba loops of the gimballed-platform INS types: the platform physics and the INS computer.
+
+One step per platform-loop sample ``k`` (interval ``(t_{k-1}, t_k]``). Inputs per sample are the
+true specific-force increment resolved in ECEF, ``dv_e = int f^e dt`` (m/s), the gyro error
+increments in gyro-platform axes ``eg`` (measured minus true, rad) and the accelerometer error
+increments in accelerometer-platform axes ``ea`` (m/s). Frames: ``e`` ECEF, ``i`` inertial (equal
+to ECEF at t = 0, turning by ``-Omega t`` about z relative to it), ``c`` the computer's level frame
+(NED turned by the wander angle), ``p`` the true accelerometer platform.
+
+Semi-analytic (``SEMI``)
+    The computer integrates its level frame ``C_ec`` with the rate it commands, ``w = omega_ie^c +
+    rho^c`` (Earth rate plus transport rate from its own velocity and position, predicted to the
+    mid-step), and its velocity ``v^c`` with Coriolis, gravity and the height loop. The platform
+    ``C_ep`` turns at ``(1 + k_T) w - eps``: the stabilisation loop nulls the gyro output, so a gyro
+    that reads ``eps`` too much leaves the platform ``eps`` behind. The accelerometers read the
+    platform-axis specific force ``C_pe dv_e`` plus their errors, and the computer takes those axes
+    to be its level frame.
+Geometric (``GEO``)
+    The gyro platform ``C_ig`` is not torqued: it drifts at ``-eps``. The accelerometer platform is
+    slaved to it through gimbals, ``C_gA``, which the computer turns at the commanded rate (the
+    Schuler-tuned loop). The computer reads its level frame from those gimbal angles and sidereal
+    time, ``C_ec = R_z(-Omega t) C_ig,model C_gA``, where ``C_ig,model`` is its model of the gyro
+    platform (fixed, apart from resets). The true accelerometer platform is
+    ``R_z(-Omega t) C_ig C_gA``.
+Analytic (``run_analytic``)
+    One platform holds gyros and accelerometers fixed in inertial space, ``C_ip`` (drifting at
+    ``-eps``). The computer resolves the platform-axis specific force into ECEF with its model of
+    the platform and computed Earth rotation, ``R_z(-Omega t) C_ip,model``, and integrates position
+    and velocity in ECEF (the vertical is the normal at the computed position).
+
+Damping (DOMAIN.md 5.3) subtracts ``K1 (v - v_ref)`` from the horizontal velocity rate and turns
+the computer's platform (by torquing, or in its model) by the transport rate of
+``K2 (v - v_ref)``. Resets move only the computer's position (and, for a full reset, its
+horizontal velocity); the platforms stay where they are, so the tilt and azimuth errors are kept.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .. import frames
+from ..earth import A_M, E2, OMEGA_IE_RADPS, normal_gravity_mps2
+from .strapdown import _expm
+
+SEMI, GEO = 0, 1
+AZ_NORTH, AZ_FREE, AZ_WANDER = 0, 1, 2
+AZIMUTH_CODES = {"north": AZ_NORTH, "free": AZ_FREE, "wander": AZ_WANDER}
+
+# layout of the scalar state vector of the level-frame kernel
+_H, _V, _AC, _RP, _HP, _RDV, _RTH, _VR, _HV = 0, 1, 4, 5, 8, 9, 12, 15, 18
+LEVEL_SCALARS = 19
+# analytic kernel
+_AR, _AV, _AAC, _ARDV, _AVR, _AHV = 0, 3, 6, 7, 10, 13
+ANALYTIC_SCALARS = 14
+
+_xyz = frames.xyz_from_geodetic
+_geo = frames.geodetic_from_xyz
+
+
+@numba.njit(cache=True)
+def _mm(A, B):
+    C = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            C[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+    return C
+
+
+@numba.njit(cache=True)
+def _mtm(A, B):
+    """A^T B."""
+    C = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            C[r, c] = A[0, r] * B[0, c] + A[1, r] * B[1, c] + A[2, r] * B[2, c]
+    return C
+
+
+@numba.njit(cache=True)
+def _mmt(A, B):
+    """A B^T."""
+    C = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            C[r, c] = A[r, 0] * B[c, 0] + A[r, 1] * B[c, 1] + A[r, 2] * B[c, 2]
+    return C
+
+
+@numba.njit(cache=True)
+def _rzl(c, s, A):
+    """R_z(-theta) A with c = cos(theta), s = sin(theta) (Earth rotation of an ECEF-resolved frame)."""
+    B = np.empty((3, 3))
+    for j in range(3):
+        B[0, j] = c * A[0, j] + s * A[1, j]
+        B[1, j] = -s * A[0, j] + c * A[1, j]
+        B[2, j] = A[2, j]
+    return B
+
+
+@numba.njit(cache=True)
+def _orth(C):
+    return 1.5 * C - 0.5 * _mm(_mmt(C, C), C)
+
+
+@numba.njit(cache=True)
+def transport_rate_c(C, h, v0, v1, v2, mode):
+    """Transport rate rho^c (rad/s) of the level frame C_ec for velocity v^c, pole-safe.
+
+    The horizontal part is ``((a_E + a_N)/2) J v + ((a_E - a_N)/2) S(alpha) v`` with ``a = 1/(R + h)``;
+    ``(a_E - a_N)`` carries a factor cos^2(lat) that cancels the 1/cos^2 of the wander-angle terms, so
+    no division by cos(lat) occurs. Vertical: ``-v_E tan(lat)/(R_E + h)`` (north), ``Omega sin(lat)``
+    (free: no rotation about the vertical in inertial space), 0 (wander).
+    """
+    c20, c21, c22 = C[2, 0], C[2, 1], C[2, 2]
+    sl = -c22
+    w2 = 1.0 - E2 * sl * sl
+    R_E = A_M / np.sqrt(w2)
+    R_N = R_E * (1.0 - E2) / w2
+    aE = 1.0 / (R_E + h)
+    aN = 1.0 / (R_N + h)
+    mean = 0.5 * (aE + aN)
+    half = -0.5 * R_E * E2 / w2 * aE * aN  # (aE - aN) / (2 cos^2 lat)
+    s2 = -2.0 * c20 * c21
+    c2 = c20 * c20 - c21 * c21
+    r0 = mean * v1 + half * (s2 * v0 + c2 * v1)
+    r1 = -mean * v0 + half * (c2 * v0 - s2 * v1)
+    if mode == AZ_WANDER:
+        r2 = 0.0
+    elif mode == AZ_FREE:
+        r2 = OMEGA_IE_RADPS * sl
+    else:
+        cl = np.sqrt(c20 * c20 + c21 * c21)
+        r2 = -v1 * aE * sl / cl
+    return r0, r1, r2
+
+
+@numba.njit(cache=True)
+def _lat_lon(C):
+    c20, c21, c22 = C[2, 0], C[2, 1], C[2, 2]
+    lat = np.arctan2(-c22, np.sqrt(c20 * c20 + c21 * c21))
+    lon = np.arctan2(-C[1, 2], -C[0, 2])
+    return lat, lon
+
+
+@numba.njit(cache=True)
+def _min_rotation(la0, lo0, la1, lo1):
+    """Smallest ECEF rotation taking the normal at (la0, lo0) to the normal at (la1, lo1)."""
+    a0, a1, a2 = np.cos(la0) * np.cos(lo0), np.cos(la0) * np.sin(lo0), np.sin(la0)
+    b0, b1, b2 = np.cos(la1) * np.cos(lo1), np.cos(la1) * np.sin(lo1), np.sin(la1)
+    ax0, ax1, ax2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    sn = np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
+    if sn == 0.0:
+        return np.eye(3)
+    ang = np.arctan2(sn, a0 * b0 + a1 * b1 + a2 * b2) / sn
+    return _expm(ax0 * ang, ax1 * ang, ax2 * ang)
+
+
+@numba.njit(cache=True)
+def _quantise(x, resid, q, counts, i):
+    out = np.empty(3)
+    for j in range(3):
+        c = resid[j] + x[j] / q
+        tot = np.floor(c + 0.5)
+        resid[j] = c - tot
+        counts[i, j] = tot
+        out[j] = tot * q
+    return out
+
+
+@numba.njit(cache=True)
+def run_level(kind, mode, C, P, G0, sv, dv_e, eg, ea, h_ref, gains, kT, dt, k0,
+              damp_on, K1, K2, log_idx, log_vb, log_Ceb,
+              reset_idx, reset_lat, reset_lon, reset_vel_e, reset_full, gate_m,
+              q_th, q_dv, out_every, out_offset):
+    """Advance a semi-analytic (``kind = SEMI``) or geometric (``GEO``) INS through a block.
+
+    Parameters
+    ----------
+    kind, mode : int
+        INS kind and azimuth mode (``AZ_NORTH``, ``AZ_FREE``, ``AZ_WANDER``).
+    C : (3, 3) SEMI: the computer's level frame C_ec; GEO: the gimbal orientation C_gA. In place.
+    P : (3, 3) SEMI: the true platform C_ep; GEO: the true gyro platform C_ig. In place.
+    G0 : (3, 3) GEO: the computer's model of the gyro platform C_ig (changed by resets). In place.
+    sv : (LEVEL_SCALARS,) height, velocity v^c, height-loop state, previous transport rate,
+        quantiser remainders, damping reference. In place.
+    dv_e : (n, 3) true specific-force increments in ECEF, m/s.
+    eg, ea : (n, 3) gyro (platform axes, rad) and accelerometer (m/s) error increments.
+    h_ref : (n,) external height at each sample end, m.
+    gains : (3,) height-loop gains.
+    kT : (3,) torquer scale-factor errors (SEMI).
+    dt : float, s. k0 : int, global index of the sample before the block.
+    damp_on : bool; K1 (1/s), K2 (dimensionless) damping gains.
+    log_idx : (m,) block sample indices after which a log velocity arrives; log_vb (m, 3) hull-axis
+        velocity; log_Ceb (m, 3, 3) true hull attitude then (the gimbals read it against the platform).
+    reset_idx, reset_lat, reset_lon : resets after these samples, rad. reset_vel_e (r, 3) velocity
+        reference in ECEF for full resets. reset_full : bool. gate_m : float.
+    q_th, q_dv : log quanta of the torquing-angle and velocity increments.
+    out_every, out_offset : output decimation.
+
+    Returns
+    -------
+    out_idx, R (k, 3), V (k, 3), Ccomp (k, 3, 3) computer's model of the accelerometer platform
+    (C_ec), Ptrue (k, 3, 3) true accelerometer platform, counts_th (n, 3), counts_dv (n, 3),
+    accepted (r,) bool.
+    """
+    n = dv_e.shape[0]
+    n_out = 0
+    for i in range(n):
+        if (i + out_offset) % out_every == 0:
+            n_out += 1
+    out_idx = np.empty(n_out, np.int64)
+    R = np.empty((n_out, 3))
+    V = np.empty((n_out, 3))
+    Cout = np.empty((n_out, 3, 3))
+    Pout = np.empty((n_out, 3, 3))
+    cnt_th = np.empty((n, 3))
+    cnt_dv = np.empty((n, 3))
+    accepted = np.zeros(reset_idx.shape[0], np.bool_)
+    k1, k2, k3 = gains[0], gains[1], gains[2]
+    Om = OMEGA_IE_RADPS
+    ch, sh = np.cos(0.5 * Om * dt), np.sin(0.5 * Om * dt)
+    cf, sf = np.cos(Om * dt), np.sin(Om * dt)
+    h = sv[_H]
+    v = sv[_V:_V + 3].copy()
+    a_corr = sv[_AC]
+    rp = sv[_RP:_RP + 3].copy()
+    has_prev = sv[_HP] > 0.5
+    rdv = sv[_RDV:_RDV + 3].copy()
+    rth = sv[_RTH:_RTH + 3].copy()
+    vref = sv[_VR:_VR + 3].copy()
+    have_vref = sv[_HV] > 0.5
+    j_out = 0
+    j_log = 0
+    j_res = 0
+    wcmd = np.empty(3)
+    for i in range(n):
+        k = k0 + i + 1
+        t0 = (k - 1) * dt
+        if kind == GEO:
+            Cc = _rzl(np.cos(Om * t0), np.sin(Om * t0), _mm(G0, C))
+        else:
+            Cc = C
+        # ---- command: Earth rate plus transport rate, predicted to the mid-step
+        O0, O1, O2 = Om * Cc[2, 0], Om * Cc[2, 1], Om * Cc[2, 2]
+        s0, s1, s2 = transport_rate_c(Cc, h, v[0], v[1], v[2], mode)
+        if has_prev:
+            m0, m1, m2 = 1.5 * s0 - 0.5 * rp[0], 1.5 * s1 - 0.5 * rp[1], 1.5 * s2 - 0.5 * rp[2]
+        else:
+            m0, m1, m2 = s0, s1, s2
+        rp[0], rp[1], rp[2] = s0, s1, s2
+        has_prev = True
+        Om0 = O0 - 0.5 * dt * (m1 * O2 - m2 * O1)
+        Om1 = O1 - 0.5 * dt * (m2 * O0 - m0 * O2)
+        Om2 = O2 - 0.5 * dt * (m0 * O1 - m1 * O0)
+        wn0, wn1, wn2 = Om0 + m0, Om1 + m1, Om2 + m2
+        wcmd[0], wcmd[1], wcmd[2] = wn0, wn1, wn2
+        if damp_on and have_vref:
+            d0, d1, _ = transport_rate_c(Cc, h, K2 * (v[0] - vref[0]), K2 * (v[1] - vref[1]), 0.0, AZ_WANDER)
+            wcmd[0] += d0
+            wcmd[1] += d1
+        # ---- platform physics over the step
+        if kind == SEMI:
+            p0 = wcmd[0] * (1.0 + kT[0]) * dt - eg[i, 0]
+            p1 = wcmd[1] * (1.0 + kT[1]) * dt - eg[i, 1]
+            p2 = wcmd[2] * (1.0 + kT[2]) * dt - eg[i, 2]
+            Pm = _rzl(ch, sh, _mm(P, _expm(0.5 * p0, 0.5 * p1, 0.5 * p2)))
+            P[:, :] = _rzl(cf, sf, _mm(P, _expm(p0, p1, p2)))
+        else:
+            tm = t0 + 0.5 * dt
+            Gm = _mm(P, _expm(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2]))
+            Am = _mm(C, _expm(0.5 * wcmd[0] * dt, 0.5 * wcmd[1] * dt, 0.5 * wcmd[2] * dt))
+            Pm = _rzl(np.cos(Om * tm), np.sin(Om * tm), _mm(Gm, Am))
+            P[:, :] = _mm(P, _expm(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
+            C[:, :] = _mm(C, _expm(wcmd[0] * dt, wcmd[1] * dt, wcmd[2] * dt))
+        meas = np.empty(3)
+        for j in range(3):
+            meas[j] = Pm[0, j] * dv_e[i, 0] + Pm[1, j] * dv_e[i, 1] + Pm[2, j] * dv_e[i, 2] + ea[i, j]
+        dq = _quantise(meas, rdv, q_dv, cnt_dv, i)
+        wq = np.empty(3)
+        for j in range(3):
+            wq[j] = wcmd[j] * dt
+        _quantise(wq, rth, q_th, cnt_th, i)
+        # ---- computer: velocity and height in the level frame
+        lat = np.arctan2(-Cc[2, 2], np.sqrt(Cc[2, 0] ** 2 + Cc[2, 1] ** 2))
+        g = normal_gravity_mps2(lat, h)
+        c0, c1, c2 = 2.0 * O0 + s0, 2.0 * O1 + s1, 2.0 * O2 + s2
+        a0 = -(c1 * v[2] - c2 * v[1])
+        a1 = -(c2 * v[0] - c0 * v[2])
+        a2 = g - (c0 * v[1] - c1 * v[0])
+        vm0 = v[0] + 0.5 * (dq[0] + a0 * dt)
+        vm1 = v[1] + 0.5 * (dq[1] + a1 * dt)
+        vm2 = v[2] + 0.5 * (dq[2] + a2 * dt)
+        hm = h - 0.5 * dt * vm2
+        dh = hm - h_ref[i]
+        av = -(k2 * dh + a_corr) * dt
+        gm = normal_gravity_mps2(lat, hm)
+        c0, c1, c2 = 2.0 * Om0 + m0, 2.0 * Om1 + m1, 2.0 * Om2 + m2
+        n0 = v[0] + dq[0] - (c1 * vm2 - c2 * vm1) * dt
+        n1 = v[1] + dq[1] - (c2 * vm0 - c0 * vm2) * dt
+        n2 = v[2] + dq[2] + (gm - (c0 * vm1 - c1 * vm0)) * dt - av
+        if damp_on and have_vref:
+            n0 -= K1 * (vm0 - vref[0]) * dt
+            n1 -= K1 * (vm1 - vref[1]) * dt
+        a_corr += k3 * dh * dt
+        h = h - 0.5 * (v[2] + n2) * dt - k1 * dh * dt
+        v[0], v[1], v[2] = n0, n1, n2
+        # ---- computer: level frame (SEMI; GEO turned C_gA above)
+        if kind == SEMI:
+            C[:, :] = _rzl(cf, sf, _mm(C, _expm(wn0 * dt, wn1 * dt, wn2 * dt)))
+            if k % 1000 == 0:
+                C[:, :] = _orth(C)
+                P[:, :] = _orth(P)
+            Cn = C
+        else:
+            if k % 1000 == 0:
+                C[:, :] = _orth(C)
+                P[:, :] = _orth(P)
+            Cn = _rzl(np.cos(Om * k * dt), np.sin(Om * k * dt), _mm(G0, C))
+        # true accelerometer platform at the sample end (the gimbals read the hull against it)
+        if kind == SEMI:
+            Pt = P
+        else:
+            Pt = _rzl(np.cos(Om * k * dt), np.sin(Om * k * dt), _mm(P, C))
+        # ---- log velocity for damping: hull-axis velocity turned into platform axes by the gimbals
+        while j_log < log_idx.shape[0] and log_idx[j_log] == i:
+            ve0 = log_Ceb[j_log, 0, 0] * log_vb[j_log, 0] + log_Ceb[j_log, 0, 1] * log_vb[j_log, 1] + log_Ceb[j_log, 0, 2] * log_vb[j_log, 2]
+            ve1 = log_Ceb[j_log, 1, 0] * log_vb[j_log, 0] + log_Ceb[j_log, 1, 1] * log_vb[j_log, 1] + log_Ceb[j_log, 1, 2] * log_vb[j_log, 2]
+            ve2 = log_Ceb[j_log, 2, 0] * log_vb[j_log, 0] + log_Ceb[j_log, 2, 1] * log_vb[j_log, 1] + log_Ceb[j_log, 2, 2] * log_vb[j_log, 2]
+            for j in range(3):
+                vref[j] = Pt[0, j] * ve0 + Pt[1, j] * ve1 + Pt[2, j] * ve2
+            have_vref = True
+            j_log += 1
+        # ---- resets: move the computer's position; the platforms stay put
+        while j_res < reset_idx.shape[0] and reset_idx[j_res] == i:
+            la0, lo0 = _lat_lon(Cn)
+            x0, y0, z0 = _xyz(la0, lo0, h)
+            x1, y1, z1 = _xyz(reset_lat[j_res], reset_lon[j_res], h)
+            if (x1 - x0) ** 2 + (y1 - y0) ** 2 + (z1 - z0) ** 2 < gate_m**2:
+                Rr = _min_rotation(la0, lo0, reset_lat[j_res], reset_lon[j_res])
+                if kind == SEMI:
+                    C[:, :] = _mm(Rr, C)
+                    Cn = C
+                else:
+                    tt = Om * k * dt
+                    Rz = _rzl(np.cos(tt), np.sin(tt), np.eye(3))
+                    G0[:, :] = _mm(_mtm(Rz, Rr), _mm(Rz, G0))
+                    Cn = _rzl(np.cos(tt), np.sin(tt), _mm(G0, C))
+                if reset_full:
+                    for j in range(2):
+                        v[j] = Cn[0, j] * reset_vel_e[j_res, 0] + Cn[1, j] * reset_vel_e[j_res, 1] + Cn[2, j] * reset_vel_e[j_res, 2]
+                    has_prev = False
+                accepted[j_res] = True
+            j_res += 1
+        if (i + out_offset) % out_every == 0:
+            la, lo = _lat_lon(Cn)
+            x, y, z = _xyz(la, lo, h)
+            out_idx[j_out] = i
+            R[j_out, 0], R[j_out, 1], R[j_out, 2] = x, y, z
+            for j in range(3):
+                V[j_out, j] = Cn[j, 0] * v[0] + Cn[j, 1] * v[1] + Cn[j, 2] * v[2]
+            Cout[j_out] = Cn
+            Pout[j_out] = Pt
+            j_out += 1
+    sv[_H] = h
+    sv[_V:_V + 3] = v
+    sv[_AC] = a_corr
+    sv[_RP:_RP + 3] = rp
+    sv[_HP] = 1.0 if has_prev else 0.0
+    sv[_RDV:_RDV + 3] = rdv
+    sv[_RTH:_RTH + 3] = rth
+    sv[_VR:_VR + 3] = vref
+    sv[_HV] = 1.0 if have_vref else 0.0
+    return out_idx, R, V, Cout, Pout, cnt_th, cnt_dv, accepted
+
+
+@numba.njit(cache=True)
+def run_analytic(Cpc, Pi, sv, dv_e, eg, ea, h_ref, gains, dt, k0,
+                 damp_on, K1, K2, log_idx, log_vb, log_Ceb,
+                 reset_idx, reset_lat, reset_lon, reset_vel_e, reset_full, gate_m,
+                 q_dv, out_every, out_offset):
+    """Advance an analytic (space-stabilised) INS through a block.
+
+    ``Cpc`` is the computer's model of the platform C_ip (in place), ``Pi`` the true platform C_ip
+    (in place), ``sv`` (ANALYTIC_SCALARS,) the ECEF position and velocity, height-loop state,
+    quantiser remainders and damping reference. Other arguments and the returns are those of
+    :func:`run_level` (the torquing-angle counts are zero: nothing is torqued).
+    """
+    n = dv_e.shape[0]
+    n_out = 0
+    for i in range(n):
+        if (i + out_offset) % out_every == 0:
+            n_out += 1
+    out_idx = np.empty(n_out, np.int64)
+    R = np.empty((n_out, 3))
+    V = np.empty((n_out, 3))
+    Cout = np.empty((n_out, 3, 3))
+    Pout = np.empty((n_out, 3, 3))
+    cnt_th = np.zeros((n, 3))
+    cnt_dv = np.empty((n, 3))
+    accepted = np.zeros(reset_idx.shape[0], np.bool_)
+    k1, k2, k3 = gains[0], gains[1], gains[2]
+    Om = OMEGA_IE_RADPS
+    r = sv[_AR:_AR + 3].copy()
+    v = sv[_AV:_AV + 3].copy()
+    a_corr = sv[_AAC]
+    rdv = sv[_ARDV:_ARDV + 3].copy()
+    vref = sv[_AVR:_AVR + 3].copy()
+    have_vref = sv[_AHV] > 0.5
+    j_out = 0
+    j_log = 0
+    j_res = 0
+    for i in range(n):
+        k = k0 + i + 1
+        tm = (k - 0.5) * dt
+        cm, sm = np.cos(Om * tm), np.sin(Om * tm)
+        # ---- physics: the platform drifts; the accelerometers read platform-axis specific force
+        Pm = _rzl(cm, sm, _mm(Pi, _expm(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2])))
+        Pi[:, :] = _mm(Pi, _expm(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
+        meas = np.empty(3)
+        for j in range(3):
+            meas[j] = Pm[0, j] * dv_e[i, 0] + Pm[1, j] * dv_e[i, 1] + Pm[2, j] * dv_e[i, 2] + ea[i, j]
+        dq = _quantise(meas, rdv, q_dv, cnt_dv, i)
+        # ---- computer: resolve with its platform model and computed Earth rotation
+        Cm = _rzl(cm, sm, Cpc)
+        e0 = Cm[0, 0] * dq[0] + Cm[0, 1] * dq[1] + Cm[0, 2] * dq[2]
+        e1 = Cm[1, 0] * dq[0] + Cm[1, 1] * dq[1] + Cm[1, 2] * dq[2]
+        e2 = Cm[2, 0] * dq[0] + Cm[2, 1] * dq[1] + Cm[2, 2] * dq[2]
+        rm0 = r[0] + 0.5 * dt * v[0]
+        rm1 = r[1] + 0.5 * dt * v[1]
+        rm2 = r[2] + 0.5 * dt * v[2]
+        lat, lon, h = _geo(rm0, rm1, rm2)
+        cl, sl, co, so = np.cos(lat), np.sin(lat), np.cos(lon), np.sin(lon)
+        up0, up1, up2 = cl * co, cl * so, sl
+        g = normal_gravity_mps2(lat, h)
+        gx, gy, gz = -g * up0, -g * up1, -g * up2
+        vm0 = v[0] + 0.5 * (e0 + (gx + 2.0 * Om * v[1]) * dt)
+        vm1 = v[1] + 0.5 * (e1 + (gy - 2.0 * Om * v[0]) * dt)
+        vm2 = v[2] + 0.5 * (e2 + gz * dt)
+        dh = h + 0.5 * dt * (vm0 * up0 + vm1 * up1 + vm2 * up2) - h_ref[i]
+        av = -(k2 * dh + a_corr) * dt
+        nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
+        nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
+        nv2 = v[2] + e2 + gz * dt + av * up2
+        tk = k * dt
+        ck, sk = np.cos(Om * tk), np.sin(Om * tk)
+        if damp_on and have_vref:
+            d0, d1, d2 = vm0 - vref[0], vm1 - vref[1], vm2 - vref[2]
+            du = d0 * up0 + d1 * up1 + d2 * up2
+            d0, d1, d2 = d0 - du * up0, d1 - du * up1, d2 - du * up2
+            nv0 -= K1 * d0 * dt
+            nv1 -= K1 * d1 * dt
+            nv2 -= K1 * d2 * dt
+            # K2: turn the platform model by the transport rate of K2 (v - v_ref)
+            dn = -sl * co * d0 - sl * so * d1 + cl * d2
+            de = -so * d0 + co * d1
+            w2 = 1.0 - E2 * sl * sl
+            R_E = A_M / np.sqrt(w2)
+            R_N = R_E * (1.0 - E2) / w2
+            rn, re = K2 * de / (R_E + h), -K2 * dn / (R_N + h)
+            x0 = (-sl * co * rn - so * re) * dt
+            x1 = (-sl * so * rn + co * re) * dt
+            x2 = (cl * rn) * dt
+            # rotate the model by -X^e in ECEF, expressed in inertial axes at t_k
+            xi0, xi1 = ck * x0 - sk * x1, sk * x0 + ck * x1
+            Cpc[:, :] = _mm(_expm(-xi0, -xi1, -x2), Cpc)
+        a_corr += k3 * dh * dt
+        r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
+        r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
+        r[2] += 0.5 * (v[2] + nv2) * dt - k1 * dh * dt * up2
+        v[0], v[1], v[2] = nv0, nv1, nv2
+        if k % 1000 == 0:
+            Pi[:, :] = _orth(Pi)
+            Cpc[:, :] = _orth(Cpc)
+        Ck = _rzl(ck, sk, Cpc)
+        Pk = _rzl(ck, sk, Pi)
+        while j_log < log_idx.shape[0] and log_idx[j_log] == i:
+            # v_ref^e = C_ep,model C_pe,true C_eb v^b (the gimbals read the hull against the true platform)
+            vb = np.empty(3)
+            for a in range(3):
+                vb[a] = log_Ceb[j_log, a, 0] * log_vb[j_log, 0] + log_Ceb[j_log, a, 1] * log_vb[j_log, 1] + log_Ceb[j_log, a, 2] * log_vb[j_log, 2]
+            vp = np.empty(3)
+            for a in range(3):
+                vp[a] = Pk[0, a] * vb[0] + Pk[1, a] * vb[1] + Pk[2, a] * vb[2]
+            for a in range(3):
+                vref[a] = Ck[a, 0] * vp[0] + Ck[a, 1] * vp[1] + Ck[a, 2] * vp[2]
+            have_vref = True
+            j_log += 1
+        while j_res < reset_idx.shape[0] and reset_idx[j_res] == i:
+            la0, lo0, hh = _geo(r[0], r[1], r[2])
+            xx, yy, zz = _xyz(reset_lat[j_res], reset_lon[j_res], hh)
+            if (xx - r[0]) ** 2 + (yy - r[1]) ** 2 + (zz - r[2]) ** 2 < gate_m**2:
+                Rr = _min_rotation(la0, lo0, reset_lat[j_res], reset_lon[j_res])
+                Rz = _rzl(ck, sk, np.eye(3))
+                Cpc[:, :] = _mm(_mtm(Rz, Rr), _mm(Rz, Cpc))
+                vv = Rr @ v
+                v[0], v[1], v[2] = vv[0], vv[1], vv[2]
+                r[0], r[1], r[2] = xx, yy, zz
+                if reset_full:
+                    la1, lo1 = reset_lat[j_res], reset_lon[j_res]
+                    u0, u1, u2 = np.cos(la1) * np.cos(lo1), np.cos(la1) * np.sin(lo1), np.sin(la1)
+                    vu = v[0] * u0 + v[1] * u1 + v[2] * u2
+                    ru = reset_vel_e[j_res, 0] * u0 + reset_vel_e[j_res, 1] * u1 + reset_vel_e[j_res, 2] * u2
+                    v[0] = reset_vel_e[j_res, 0] - ru * u0 + vu * u0
+                    v[1] = reset_vel_e[j_res, 1] - ru * u1 + vu * u1
+                    v[2] = reset_vel_e[j_res, 2] - ru * u2 + vu * u2
+                Ck = _rzl(ck, sk, Cpc)
+                accepted[j_res] = True
+            j_res += 1
+        if (i + out_offset) % out_every == 0:
+            out_idx[j_out] = i
+            R[j_out] = r
+            V[j_out] = v
+            Cout[j_out] = Ck
+            Pout[j_out] = Pk
+            j_out += 1
+    sv[_AR:_AR + 3] = r
+    sv[_AV:_AV + 3] = v
+    sv[_AAC] = a_corr
+    sv[_ARDV:_ARDV + 3] = rdv
+    sv[_AVR:_AVR + 3] = vref
+    sv[_AHV] = 1.0 if have_vref else 0.0
+    return out_idx, R, V, Cout, Pout, cnt_th, cnt_dv, accepted
