@@ -427,9 +427,8 @@ def validate(sc: Scenario) -> None:
         if g.lock_in_degph > 0 and not g.dither:
             raise _err("gyro.lock_in_degph", "an undithered laser gyro is locked in at a platform's Earth-rate "
                                              "torquing rates; set gyro.dither = true or use gyro.model = 'floated'")
-        if g.quantum_arcsec > 0:
-            raise _err("gyro.quantum_arcsec", "a platform's gyros are nulled by servos, not pulse-counted; "
-                                              "the pulse weight applies to the strapdown INS")
+        if ins.type != "semi_analytic" and any(g.torquer_scale_factor_ppm):
+            raise _err("gyro.torquer_scale_factor_ppm", f"the gyros of a {ins.type} INS sit on an untorqued platform")
         if ins.rotation != "none":
             raise _err("ins.rotation", "rotation modulation is a strapdown technique; a gimballed platform is not indexed here")
     if not a.natural_freq_hz > 0:
