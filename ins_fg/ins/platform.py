@@ -89,7 +89,8 @@ class PlatformINS:
     gyro, accel : SensorModel
         Error models of the gyro and accelerometer triads (platform axes).
     r0_e_m, v0_ned_mps : (3,) initial INS position (ECEF, m) and velocity (NED at that position, m/s).
-    att_error_ned_rad : (3,) initial attitude error, computed minus true, rad.
+    att_error_ned_rad : (3,) initial attitude error, computed minus true, rad: the platforms are
+        aligned to the true level frame turned by minus this rotation.
     height_tau_s : float
         Height-aiding time constant, s.
     torquer_sf : (3,) torquer scale-factor errors (semi-analytic), dimensionless.
@@ -121,11 +122,15 @@ class PlatformINS:
         self.K1, self.K2 = damping if damping is not None else (0.0, 0.0)
         lat, lon, h = frames.lla_from_ecef(np.asarray(r0_e_m, float))
         C_ec0 = frames.C_en(lat, lon)
-        q0 = Rotation.from_rotvec(-np.asarray(att_error_ned_rad, float)).as_matrix()  # true platform vs model
+        # alignment levels the platform to the true vertical and points it to true north (with the
+        # initial attitude error); the computer takes it to be its level frame at its own position,
+        # so a position error alone is an offset and does not excite the Schuler loop
+        lat_t, lon_t, _ = frames.lla_from_ecef(traj.evaluate(np.array([0.0])).r_e_m[0])
+        C_ep_true0 = frames.C_en(lat_t, lon_t) @ Rotation.from_rotvec(-np.asarray(att_error_ned_rad, float)).as_matrix()
         self.C_ep0 = C_ec0.copy()
         if ins_type == "analytic":
             self.Cpc = C_ec0.copy()
-            self.Pi = C_ec0 @ q0
+            self.Pi = C_ep_true0
             self.sv = np.zeros(K.ANALYTIC_SCALARS)
             self.sv[0:3] = r0_e_m
             self.sv[3:6] = C_ec0 @ np.asarray(v0_ned_mps, float)
@@ -136,12 +141,12 @@ class PlatformINS:
             self.sv[1:4] = v0_ned_mps
             if self.kind == K.SEMI:
                 self.C = C_ec0.copy()
-                self.P = C_ec0 @ q0
+                self.P = C_ep_true0
                 self.G0 = np.eye(3)
             else:
                 self.C = np.eye(3)  # gimbals between the gyro and accelerometer platforms
                 self.G0 = C_ec0.copy()  # the computer's model of the gyro platform C_ig
-                self.P = C_ec0 @ q0  # the true gyro platform C_ig
+                self.P = C_ep_true0  # the true gyro platform C_ig
         self.alpha_true = 0.0  # wander angle of the ideal level platform along the truth
         self._alpha_rate_prev = None
 
