@@ -28,7 +28,6 @@ from scipy.spatial.transform import Rotation
 
 from .. import earth, frames
 from ..earth import OMEGA_IE_RADPS
-from ..rotations import log_so3
 from ..sensors.model import SensorModel
 from ..units import ARCSEC, DEG
 from ..voyage import Trajectory
@@ -148,32 +147,8 @@ class PlatformINS:
                 self.G0 = C_ec0.copy()  # the computer's model of the gyro platform C_ig
                 self.P = C_ep_true0  # the true gyro platform C_ig
         self.alpha_true = 0.0  # wander angle of the ideal level platform along the truth
-        self._alpha_rate_prev = None
 
     # ------------------------------------------------------------------ sensor inputs
-    def _alpha_rate(self, lat, h, v_ned):
-        if self.azimuth == "north":
-            return np.zeros_like(lat)
-        _, R_E = earth.radii_of_curvature(lat)
-        lon_rate_sinlat = v_ned[:, 1] * np.tan(lat) / (R_E + h)
-        if self.azimuth == "wander":
-            return lon_rate_sinlat
-        return OMEGA_IE_RADPS * np.sin(lat) + lon_rate_sinlat
-
-    def _level_ideal(self, lat_m, lon_m, h_m, v_ned_m, alpha_m, dv_e):
-        """Ideal level-platform increments (n, 3), m/s, and platform rate (n, 3), rad/s."""
-        C_ep = frames.C_en(lat_m, lon_m) @ frames.rot_z(alpha_m)
-        dv_p = np.einsum("nji,nj->ni", C_ep, dv_e)
-        w_n = frames.earth_rate_ned(lat_m) + frames.transport_rate_ned(lat_m, h_m, v_ned_m)
-        if self.azimuth == "wander":
-            w_n[:, 2] = -OMEGA_IE_RADPS * np.sin(lat_m)
-        elif self.azimuth == "free":
-            w_n[:, 2] = 0.0
-        w_p = np.einsum("nji,nj->ni", frames.rot_z(alpha_m), w_n)
-        if self.azimuth != "north":
-            w_p[:, 2] = w_n[:, 2]
-        return dv_p, w_p
-
     def _inertial_ideal(self, t_mid, dv_e):
         C_ep = _rz_inertial(t_mid) @ self.C_ep0
         return np.einsum("nji,nj->ni", C_ep, dv_e)
@@ -184,18 +159,14 @@ class PlatformINS:
         n = len(dv_e)
         g, a = self.gyro, self.accel
         level_needed = self.ins_type != "analytic" and (g.input_dependent or a.input_dependent)
-        lat_e, lon_e, h_e = frames.lla_from_ecef(R)
-        v_ned_e = np.einsum("nji,nj->ni", frames.C_en(lat_e, lon_e), V)
-        rate = self._alpha_rate(lat_e, h_e, v_ned_e)
-        alpha_e = self.alpha_true + np.concatenate([[0.0], np.cumsum(0.5 * dt * (rate[1:] + rate[:-1]))])
-        self.alpha_true = float(alpha_e[-1])
         t_mid = t_s - 0.5 * dt
         dv_level = w_level = dv_inert = None
         if level_needed:
-            rm = 0.5 * (R[1:] + R[:-1])
-            lat_m, lon_m, h_m = frames.lla_from_ecef(rm)
-            v_ned_m = np.einsum("nji,nj->ni", frames.C_en(lat_m, lon_m), 0.5 * (V[1:] + V[:-1]))
-            dv_level, w_level = self._level_ideal(lat_m, lon_m, h_m, v_ned_m, 0.5 * (alpha_e[1:] + alpha_e[:-1]), dv_e)
+            rate = K.wander_rate(R, V, self.mode)
+            alpha_e = self.alpha_true + np.concatenate([[0.0], np.cumsum(0.5 * dt * (rate[1:] + rate[:-1]))])
+            self.alpha_true = float(alpha_e[-1])
+            dv_level, w_level = K.level_ideal(R[:-1], R[1:], V[:-1], V[1:], 0.5 * (alpha_e[1:] + alpha_e[:-1]), dv_e,
+                                              self.mode)
         inertial_gyro = self.ins_type in ("geometric", "analytic")
         if (inertial_gyro and g.input_dependent) or (self.ins_type == "analytic" and a.input_dependent):
             dv_inert = self._inertial_ideal(t_mid, dv_e)
@@ -230,8 +201,7 @@ class PlatformINS:
         tt = np.arange(k0, k0 + n + 1, dtype=np.int64) * dt_ns / 1e9
         st = self.traj.evaluate(tt)
         R, V = st.r_e_m, st.v_e_mps
-        g = frames.gravity_ecef(R)
-        dv_e = np.ascontiguousarray(V[1:] - V[:-1] + 2.0 * _cross_z(R[1:] - R[:-1]) - 0.5 * dt * (g[1:] + g[:-1]))
+        dv_e = K.specific_force_increments(R, V, dt)
         t_s = t_ns / 1e9
         eg, ea = self.sensor_errors(R, V, dv_e, t_s)
         ri = resets
@@ -261,20 +231,31 @@ class PlatformINS:
 
     def _state(self, R_comp, C_model, P_true, R_true, eg_radps, ea_mps2) -> dict:
         """``/ins/state`` fields at the outputs (see docs/log_format.md)."""
-        lat_c, lon_c, _ = frames.lla_from_ecef(R_comp)
+        z = np.zeros_like(R_comp)
+        lat_c, lon_c, _, _ = K.geodetic_ned(R_comp, z)
+        lat_t, lon_t, _, _ = K.geodetic_ned(np.ascontiguousarray(R_true), z)
         C_en_c = frames.C_en(lat_c, lon_c)
-        lat_t, lon_t, _ = frames.lla_from_ecef(R_true)
         C_en_t = frames.C_en(lat_t, lon_t)
         # indicated level frame, realised through the true platform, against the true level frame
         C_eI = P_true @ np.swapaxes(C_model, -1, -2) @ C_en_c
-        phi = log_so3(np.swapaxes(C_en_t, -1, -2) @ C_eI)
-        q_p = log_so3(np.swapaxes(C_model, -1, -2) @ P_true)
-        psi = np.einsum("nji,njk,nk->ni", C_en_c, C_model, q_p)
+        phi = _log_small(np.swapaxes(C_en_t, -1, -2) @ C_eI)
+        q_p = _log_small(np.swapaxes(C_model, -1, -2) @ P_true)
+        psi = (np.swapaxes(C_en_c, -1, -2) @ (C_model @ q_p[:, :, None]))[:, :, 0]
         out = {"phi_ned_rad": phi, "psi_ned_rad": psi,
                "gyro_error_degph": eg_radps / (DEG / 3600.0), "accel_error_ug": ea_mps2 / 9.80665e-6}
         if self.ins_type != "analytic":
             out["wander_deg"] = np.degrees(np.arctan2(-C_model[:, 2, 1], C_model[:, 2, 0]))
         return out
+
+
+def _log_small(C: NDArray) -> NDArray:
+    """Rotation vectors of rotations (n, 3, 3) by less than pi (exact: angle from atan2)."""
+    w = 0.5 * np.stack([C[:, 2, 1] - C[:, 1, 2], C[:, 0, 2] - C[:, 2, 0], C[:, 1, 0] - C[:, 0, 1]], axis=-1)
+    s = np.linalg.norm(w, axis=-1)
+    c = 0.5 * (C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2] - 1.0)
+    th = np.arctan2(s, c)
+    k = np.where(s > 1e-300, th / np.where(s > 1e-300, s, 1.0), 1.0)
+    return w * k[:, None]
 
 
 def damping_gains(zeta: float, k2: float, lat_rad: float) -> tuple[float, float]:

@@ -39,7 +39,7 @@ import numba
 import numpy as np
 
 from .. import frames
-from ..earth import A_M, E2, OMEGA_IE_RADPS, normal_gravity_mps2
+from ..earth import A_M, B_M, E2, EP2, OMEGA_IE_RADPS, normal_gravity_mps2
 from .strapdown import _expm
 
 SEMI, GEO = 0, 1
@@ -95,6 +95,41 @@ def _rzl(c, s, A):
         B[1, j] = -s * A[0, j] + c * A[1, j]
         B[2, j] = A[2, j]
     return B
+
+
+@numba.njit(cache=True)
+def _advance(M, c, s, p0, p1, p2):
+    """In place: M <- R_z(-theta) M exp([p x]) with c = cos(theta), s = sin(theta), no allocation."""
+    th2 = p0 * p0 + p1 * p1 + p2 * p2
+    if th2 < 1e-12:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = np.sqrt(th2)
+        a = np.sin(th) / th
+        b = (1.0 - np.cos(th)) / th2
+    e00 = 1.0 - b * (p1 * p1 + p2 * p2)
+    e11 = 1.0 - b * (p0 * p0 + p2 * p2)
+    e22 = 1.0 - b * (p0 * p0 + p1 * p1)
+    e01, e10 = -a * p2 + b * p0 * p1, a * p2 + b * p0 * p1
+    e02, e20 = a * p1 + b * p0 * p2, -a * p1 + b * p0 * p2
+    e12, e21 = -a * p0 + b * p1 * p2, a * p0 + b * p1 * p2
+    for r in range(3):
+        m0, m1, m2 = M[r, 0], M[r, 1], M[r, 2]
+        M[r, 0] = m0 * e00 + m1 * e10 + m2 * e20
+        M[r, 1] = m0 * e01 + m1 * e11 + m2 * e21
+        M[r, 2] = m0 * e02 + m1 * e12 + m2 * e22
+    if s != 0.0:
+        for j in range(3):
+            a0, a1 = M[0, j], M[1, j]
+            M[0, j] = c * a0 + s * a1
+            M[1, j] = -s * a0 + c * a1
+
+
+@numba.njit(cache=True)
+def _gamma(sl, h):
+    """Normal gravity (m/s^2) from sin(latitude) and height, as :func:`earth.normal_gravity_mps2`."""
+    return normal_gravity_mps2(np.arcsin(sl), h)
 
 
 @numba.njit(cache=True)
@@ -156,6 +191,22 @@ def _min_rotation(la0, lo0, la1, lo1):
 
 
 @numba.njit(cache=True)
+def _quantise3(x0, x1, x2, resid, q, counts, i):
+    """Log counts of one increment, carrying the rounding remainder; returns the decoded increment."""
+    c = resid[0] + x0 / q
+    t0 = np.floor(c + 0.5)
+    resid[0] = c - t0
+    c = resid[1] + x1 / q
+    t1 = np.floor(c + 0.5)
+    resid[1] = c - t1
+    c = resid[2] + x2 / q
+    t2 = np.floor(c + 0.5)
+    resid[2] = c - t2
+    counts[i, 0], counts[i, 1], counts[i, 2] = t0, t1, t2
+    return t0 * q, t1 * q, t2 * q
+
+
+@numba.njit(cache=True)
 def _quantise(x, resid, q, counts, i):
     out = np.empty(3)
     for j in range(3):
@@ -165,6 +216,145 @@ def _quantise(x, resid, q, counts, i):
         counts[i, j] = tot
         out[j] = tot * q
     return out
+
+
+@numba.njit(cache=True)
+def _gravity_fast(x, y, z):
+    """Normal-gravity vector in ECEF (m/s^2) with one Bowring step and no trigonometric calls
+    (latitude error below 1e-11 rad for terrestrial heights)."""
+    p = np.sqrt(x * x + y * y)
+    zb, pb = z * A_M, p * B_M
+    nb = np.sqrt(zb * zb + pb * pb)
+    sb, cb = zb / nb, pb / nb
+    num = z + EP2 * B_M * sb * sb * sb
+    den = p - E2 * A_M * cb * cb * cb
+    nl = np.sqrt(num * num + den * den)
+    sl, cl = num / nl, den / nl
+    h = p * cl + z * sl - A_M * np.sqrt(1.0 - E2 * sl * sl)
+    lat = np.arctan2(sl, cl)
+    g = normal_gravity_mps2(lat, h)
+    if p > 0.0:
+        co, so = x / p, y / p
+    else:
+        co, so = 1.0, 0.0
+    return -g * cl * co, -g * cl * so, -g * sl
+
+
+@numba.njit(cache=True)
+def specific_force_increments(R, V, dt):
+    """True specific-force increments in ECEF (n, 3) between consecutive truth samples (n + 1, 3):
+    ``dv - ... = (v_k - v_{k-1}) + 2 Omega x (r_k - r_{k-1}) - dt (g_k + g_{k-1}) / 2``, m/s."""
+    n = R.shape[0] - 1
+    out = np.empty((n, 3))
+    Om = OMEGA_IE_RADPS
+    gx0, gy0, gz0 = _gravity_fast(R[0, 0], R[0, 1], R[0, 2])
+    for i in range(n):
+        gx1, gy1, gz1 = _gravity_fast(R[i + 1, 0], R[i + 1, 1], R[i + 1, 2])
+        d0, d1 = R[i + 1, 0] - R[i, 0], R[i + 1, 1] - R[i, 1]
+        out[i, 0] = V[i + 1, 0] - V[i, 0] - 2.0 * Om * d1 - 0.5 * dt * (gx0 + gx1)
+        out[i, 1] = V[i + 1, 1] - V[i, 1] + 2.0 * Om * d0 - 0.5 * dt * (gy0 + gy1)
+        out[i, 2] = V[i + 1, 2] - V[i, 2] - 0.5 * dt * (gz0 + gz1)
+        gx0, gy0, gz0 = gx1, gy1, gz1
+    return out
+
+
+@numba.njit(cache=True)
+def _geo_fast(x, y, z):
+    """sin/cos of geodetic latitude and longitude and the height (one Bowring step, no iteration)."""
+    p = np.sqrt(x * x + y * y)
+    zb, pb = z * A_M, p * B_M
+    nb = np.sqrt(zb * zb + pb * pb)
+    sb, cb = zb / nb, pb / nb
+    num = z + EP2 * B_M * sb * sb * sb
+    den = p - E2 * A_M * cb * cb * cb
+    nl = np.sqrt(num * num + den * den)
+    sl, cl = num / nl, den / nl
+    h = p * cl + z * sl - A_M * np.sqrt(1.0 - E2 * sl * sl)
+    if p > 0.0:
+        co, so = x / p, y / p
+    else:
+        co, so = 1.0, 0.0
+    return sl, cl, so, co, h
+
+
+@numba.njit(cache=True)
+def geodetic_ned(R, V):
+    """Latitude (rad), longitude (rad), height (m) and NED velocity (n, 3) of ECEF states."""
+    n = R.shape[0]
+    lat = np.empty(n)
+    lon = np.empty(n)
+    h = np.empty(n)
+    vn = np.empty((n, 3))
+    for i in range(n):
+        sl, cl, so, co, hh = _geo_fast(R[i, 0], R[i, 1], R[i, 2])
+        lat[i], lon[i], h[i] = np.arctan2(sl, cl), np.arctan2(so, co), hh
+        vn[i, 0] = -sl * co * V[i, 0] - sl * so * V[i, 1] + cl * V[i, 2]
+        vn[i, 1] = -so * V[i, 0] + co * V[i, 1]
+        vn[i, 2] = -cl * co * V[i, 0] - cl * so * V[i, 1] - sl * V[i, 2]
+    return lat, lon, h, vn
+
+
+@numba.njit(cache=True)
+def wander_rate(R, V, mode):
+    """Rate of the ideal level platform's wander angle at ECEF states (n,), rad/s."""
+    n = R.shape[0]
+    out = np.zeros(n)
+    if mode == AZ_NORTH:
+        return out
+    for i in range(n):
+        sl, cl, so, co, hh = _geo_fast(R[i, 0], R[i, 1], R[i, 2])
+        ve = -so * V[i, 0] + co * V[i, 1]
+        R_E = A_M / np.sqrt(1.0 - E2 * sl * sl)
+        out[i] = ve * sl / (cl * (R_E + hh))
+        if mode == AZ_FREE:
+            out[i] += OMEGA_IE_RADPS * sl
+    return out
+
+
+@numba.njit(cache=True)
+def level_ideal(R0, R1, V0, V1, alpha, dv_e, mode):
+    """What a perfect level platform turned by ``alpha`` (n,) would measure over each sample:
+    velocity increments (n, 3), m/s, and its inertial rate (n, 3), rad/s, both in platform axes.
+    The mid-sample state is the mean of the end states (R0, V0) and (R1, V1)."""
+    n = dv_e.shape[0]
+    dvp = np.empty((n, 3))
+    wp = np.empty((n, 3))
+    Om = OMEGA_IE_RADPS
+    for i in range(n):
+        x = 0.5 * (R0[i, 0] + R1[i, 0])
+        y = 0.5 * (R0[i, 1] + R1[i, 1])
+        z = 0.5 * (R0[i, 2] + R1[i, 2])
+        sl, cl, so, co, hh = _geo_fast(x, y, z)
+        n0, n1, n2 = -sl * co, -sl * so, cl
+        e0, e1 = -so, co
+        d0, d1, d2 = -cl * co, -cl * so, -sl
+        vx = 0.5 * (V0[i, 0] + V1[i, 0])
+        vy = 0.5 * (V0[i, 1] + V1[i, 1])
+        vz = 0.5 * (V0[i, 2] + V1[i, 2])
+        vN = n0 * vx + n1 * vy + n2 * vz
+        vE = e0 * vx + e1 * vy
+        w2 = 1.0 - E2 * sl * sl
+        R_E = A_M / np.sqrt(w2)
+        R_N = R_E * (1.0 - E2) / w2
+        fN = n0 * dv_e[i, 0] + n1 * dv_e[i, 1] + n2 * dv_e[i, 2]
+        fE = e0 * dv_e[i, 0] + e1 * dv_e[i, 1]
+        fD = d0 * dv_e[i, 0] + d1 * dv_e[i, 1] + d2 * dv_e[i, 2]
+        wN = Om * cl + vE / (R_E + hh)
+        wE = -vN / (R_N + hh)
+        if mode == AZ_NORTH:
+            wD = -Om * sl - vE * sl / (cl * (R_E + hh))
+        elif mode == AZ_WANDER:
+            wD = -Om * sl
+        else:
+            wD = 0.0
+        ca, sa = np.cos(alpha[i]), np.sin(alpha[i])
+        dvp[i, 0] = ca * fN + sa * fE
+        dvp[i, 1] = -sa * fN + ca * fE
+        dvp[i, 2] = fD
+        wp[i, 0] = ca * wN + sa * wE
+        wp[i, 1] = -sa * wN + ca * wE
+        wp[i, 2] = wD
+    return dvp, wp
 
 
 @numba.njit(cache=True)
@@ -263,8 +453,18 @@ def run_level(kind, mode, C, P, G0, sv, dv_e, eg, ea, h_ref, gains, kT, dt, k0,
             p0 = wcmd[0] * (1.0 + kT[0]) * dt - eg[i, 0]
             p1 = wcmd[1] * (1.0 + kT[1]) * dt - eg[i, 1]
             p2 = wcmd[2] * (1.0 + kT[2]) * dt - eg[i, 2]
-            Pm = _rzl(ch, sh, _mm(P, _expm(0.5 * p0, 0.5 * p1, 0.5 * p2)))
-            P[:, :] = _rzl(cf, sf, _mm(P, _expm(p0, p1, p2)))
+            # mid-step platform C_pe = E_half^T P^T R_z(+Omega dt/2), E_half^T to second order in p
+            w0 = ch * dv_e[i, 0] - sh * dv_e[i, 1]
+            w1 = sh * dv_e[i, 0] + ch * dv_e[i, 1]
+            w2 = dv_e[i, 2]
+            u0 = P[0, 0] * w0 + P[1, 0] * w1 + P[2, 0] * w2
+            u1 = P[0, 1] * w0 + P[1, 1] * w1 + P[2, 1] * w2
+            u2 = P[0, 2] * w0 + P[1, 2] * w1 + P[2, 2] * w2
+            c0_, c1_, c2_ = p1 * u2 - p2 * u1, p2 * u0 - p0 * u2, p0 * u1 - p1 * u0
+            dvp0 = u0 - 0.5 * c0_ + 0.125 * (p1 * c2_ - p2 * c1_)
+            dvp1 = u1 - 0.5 * c1_ + 0.125 * (p2 * c0_ - p0 * c2_)
+            dvp2 = u2 - 0.5 * c2_ + 0.125 * (p0 * c1_ - p1 * c0_)
+            _advance(P, cf, sf, p0, p1, p2)
         else:
             tm = t0 + 0.5 * dt
             Gm = _mm(P, _expm(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2]))
@@ -272,32 +472,29 @@ def run_level(kind, mode, C, P, G0, sv, dv_e, eg, ea, h_ref, gains, kT, dt, k0,
             Pm = _rzl(np.cos(Om * tm), np.sin(Om * tm), _mm(Gm, Am))
             P[:, :] = _mm(P, _expm(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
             C[:, :] = _mm(C, _expm(wcmd[0] * dt, wcmd[1] * dt, wcmd[2] * dt))
-        meas = np.empty(3)
-        for j in range(3):
-            meas[j] = Pm[0, j] * dv_e[i, 0] + Pm[1, j] * dv_e[i, 1] + Pm[2, j] * dv_e[i, 2] + ea[i, j]
-        dq = _quantise(meas, rdv, q_dv, cnt_dv, i)
-        wq = np.empty(3)
-        for j in range(3):
-            wq[j] = wcmd[j] * dt
-        _quantise(wq, rth, q_th, cnt_th, i)
+            dvp0 = Pm[0, 0] * dv_e[i, 0] + Pm[1, 0] * dv_e[i, 1] + Pm[2, 0] * dv_e[i, 2]
+            dvp1 = Pm[0, 1] * dv_e[i, 0] + Pm[1, 1] * dv_e[i, 1] + Pm[2, 1] * dv_e[i, 2]
+            dvp2 = Pm[0, 2] * dv_e[i, 0] + Pm[1, 2] * dv_e[i, 1] + Pm[2, 2] * dv_e[i, 2]
+        dq0, dq1, dq2 = _quantise3(dvp0 + ea[i, 0], dvp1 + ea[i, 1], dvp2 + ea[i, 2], rdv, q_dv, cnt_dv, i)
+        _quantise3(wcmd[0] * dt, wcmd[1] * dt, wcmd[2] * dt, rth, q_th, cnt_th, i)
         # ---- computer: velocity and height in the level frame
-        lat = np.arctan2(-Cc[2, 2], np.sqrt(Cc[2, 0] ** 2 + Cc[2, 1] ** 2))
-        g = normal_gravity_mps2(lat, h)
+        sl_c = -Cc[2, 2]
+        g = _gamma(sl_c, h)
         c0, c1, c2 = 2.0 * O0 + s0, 2.0 * O1 + s1, 2.0 * O2 + s2
         a0 = -(c1 * v[2] - c2 * v[1])
         a1 = -(c2 * v[0] - c0 * v[2])
         a2 = g - (c0 * v[1] - c1 * v[0])
-        vm0 = v[0] + 0.5 * (dq[0] + a0 * dt)
-        vm1 = v[1] + 0.5 * (dq[1] + a1 * dt)
-        vm2 = v[2] + 0.5 * (dq[2] + a2 * dt)
+        vm0 = v[0] + 0.5 * (dq0 + a0 * dt)
+        vm1 = v[1] + 0.5 * (dq1 + a1 * dt)
+        vm2 = v[2] + 0.5 * (dq2 + a2 * dt)
         hm = h - 0.5 * dt * vm2
         dh = hm - h_ref[i]
         av = -(k2 * dh + a_corr) * dt
-        gm = normal_gravity_mps2(lat, hm)
+        gm = _gamma(sl_c, hm)
         c0, c1, c2 = 2.0 * Om0 + m0, 2.0 * Om1 + m1, 2.0 * Om2 + m2
-        n0 = v[0] + dq[0] - (c1 * vm2 - c2 * vm1) * dt
-        n1 = v[1] + dq[1] - (c2 * vm0 - c0 * vm2) * dt
-        n2 = v[2] + dq[2] + (gm - (c0 * vm1 - c1 * vm0)) * dt - av
+        n0 = v[0] + dq0 - (c1 * vm2 - c2 * vm1) * dt
+        n1 = v[1] + dq1 - (c2 * vm0 - c0 * vm2) * dt
+        n2 = v[2] + dq2 + (gm - (c0 * vm1 - c1 * vm0)) * dt - av
         if damp_on and have_vref:
             n0 -= K1 * (vm0 - vref[0]) * dt
             n1 -= K1 * (vm1 - vref[1]) * dt
@@ -306,7 +503,7 @@ def run_level(kind, mode, C, P, G0, sv, dv_e, eg, ea, h_ref, gains, kT, dt, k0,
         v[0], v[1], v[2] = n0, n1, n2
         # ---- computer: level frame (SEMI; GEO turned C_gA above)
         if kind == SEMI:
-            C[:, :] = _rzl(cf, sf, _mm(C, _expm(wn0 * dt, wn1 * dt, wn2 * dt)))
+            _advance(C, cf, sf, wn0 * dt, wn1 * dt, wn2 * dt)
             if k % 1000 == 0:
                 C[:, :] = _orth(C)
                 P[:, :] = _orth(P)
