@@ -146,3 +146,24 @@ def test_cli_refuses_north_pointing_over_the_pole(tmp_path, capsys):
     assert not (tmp_path / "x.mcap").exists()
     assert cli.main(["simulate", "polar", "--ins", "semi_analytic", "-o", str(tmp_path / "y.mcap"), "-q", "--hours", "0.02",
                      "--rate", "5"]) == 0
+
+
+def test_platform_log_has_state_topic_and_reruns_bit_identical(tmp_path):
+    from ins_fg.io.mcap_log import read_log
+
+    out = tmp_path / "semi.mcap"
+    assert cli.main(["simulate", "default", "--ins", "semi_analytic", "-o", str(out), "--hours", "0.1", "--rate", "5",
+                     "--seed", "4", "-q"]) == 0
+    log = read_log(out)
+    assert not log.warnings and {"/truth/nav", "/ins/nav"} <= set(log.nav)
+    st = log.json_topics["/ins/state"]
+    assert len(st) == len(log.nav["/ins/nav"]) == 360
+    assert {"t_s", "phi_ned_rad", "psi_ned_rad", "wander_deg", "gyro_error_degph", "accel_error_ug"} <= set(st[0])
+    assert log.imu_dv_mps.shape == (1800, 3)
+    # the accelerometers of a level platform read -g along its down axis
+    assert np.mean(log.imu_dv_mps[:, 2]) / 0.2 == pytest.approx(-9.806, rel=1e-3)
+    p = tmp_path / "again.toml"
+    p.write_text(log.metadata["ins_fg.run"]["scenario_toml"])
+    again = tmp_path / "again.mcap"
+    assert cli.main(["simulate", str(p), "-o", str(again), "-q"]) == 0
+    assert again.read_bytes() == out.read_bytes()

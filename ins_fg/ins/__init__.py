@@ -1,4 +1,8 @@
-"""INS forward simulators, one module per INS type, plus shared aiding loops.
+"""INS forward simulators and their error models.
 
-Issue 2 provides the strapdown INS (:mod:`.strapdown`); the platform types follow.
+* :mod:`.strapdown`: the strapdown INS (ECEF mechanisation, resets, damping).
+* :mod:`.platform`: the gimballed platform types (semi-analytic, geometric, analytic): sensor
+  inputs, outputs from the gimbal pick-offs, ``/ins/state``; their numba loops are in
+  :mod:`.platform_kernel`.
+* :mod:`.error_model`: the linearised error model of every type (F, G along a trajectory).
 """

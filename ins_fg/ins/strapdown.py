@@ -18,7 +18,10 @@ Optional position resets replace latitude and longitude at given samples. As in 
 practice (DOMAIN.md 5.3) the INS keeps its velocity error and its tilt: velocity and attitude are
 carried with the local-level frame from the old to the new position, so that only the position
 error is removed and the Schuler loop (which in ECEF closes through the gravity direction at the
-computed position) is not excited by the jump.
+computed position) is not excited by the jump. A full reset also replaces the horizontal velocity
+with a reference. Velocity damping from a log (DOMAIN.md 5.3) subtracts ``K1 (v - v_ref)`` from
+the horizontal velocity rate and turns the computed attitude by the transport rate of
+``K2 (v - v_ref)``.
 """
 from __future__ import annotations
 
