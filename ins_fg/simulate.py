@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from . import __version__, aiding, earth, frames, imu
+from . import __version__, aiding, frames, imu
 from .errors import ScenarioError
 from .ins import strapdown
 from .ins.platform import PlatformINS, damping_gains

@@ -29,18 +29,10 @@ from scipy.spatial.transform import Rotation
 from .. import earth, frames
 from ..earth import OMEGA_IE_RADPS
 from ..sensors.model import SensorModel
-from ..units import ARCSEC, DEG
+from ..units import DEG
 from ..voyage import Trajectory
 from . import platform_kernel as K
 from .strapdown import HeightAiding
-
-
-def _cross_z(d: NDArray) -> NDArray:
-    """Omega x d for Omega = (0, 0, Omega_ie), shape (n, 3)."""
-    out = np.zeros_like(d)
-    out[:, 0] = -OMEGA_IE_RADPS * d[:, 1]
-    out[:, 1] = OMEGA_IE_RADPS * d[:, 0]
-    return out
 
 
 def _rz_inertial(t_s: NDArray) -> NDArray:
@@ -267,4 +259,4 @@ def damping_gains(zeta: float, k2: float, lat_rad: float) -> tuple[float, float]
     return 2.0 * zeta * ws * np.sqrt(1.0 + k2), float(k2)
 
 
-__all__ = ["PlatformINS", "PlatformBlock", "damping_gains", "ARCSEC"]
+__all__ = ["PlatformINS", "PlatformBlock", "damping_gains"]
