@@ -342,8 +342,27 @@ def _nearest(t_meas_s: NDArray, node_t_s: NDArray, tol_s: float) -> tuple[NDArra
     return j, ok
 
 
+def _check_ins_kind(log: VoyageLog) -> None:
+    """Refuse logs whose /imu is not a hull-fixed strapdown IMU (platform types log torquing
+    increments; a rotating IMU needs its table angle, which the log does not hold)."""
+    import tomllib
+
+    run = log.metadata.get("ins_fg.run", {})
+    if "scenario_toml" not in run:
+        return
+    ins = tomllib.loads(run["scenario_toml"]).get("ins", {})
+    kind = ins.get("type", "strapdown")
+    if kind != "strapdown":
+        raise SmootherError(f"{log.path}: ins.type = {kind!r}: this smoother takes raw strapdown IMU increments; "
+                            f"a {kind} INS logs platform torquing increments (smoothing INS-output logs is a later issue)")
+    if ins.get("rotation", "none") != "none":
+        raise SmootherError(f"{log.path}: ins.rotation = {ins['rotation']!r}: the log does not hold the rotation-table "
+                            f"angle, so the IMU's increments cannot be put in hull axes")
+
+
 def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     """Validate the log, place the nodes, preintegrate, attach measurements (no optimisation)."""
+    _check_ins_kind(log)
     t, th, dv, dt_nom_ns, gaps = _check_imu(log)
     nav = log.nav.get("/ins/nav")
     if cfg.init == "log" and nav is not None and len(nav):
@@ -538,10 +557,12 @@ def initial_guess(p: _Problem, cfg: SmootherConfig) -> dict:
         sel = (fix_sample >= k0) & (fix_sample < k1)
         h_ref = h_ref_all[k0:k1] if h_ref_all is not None else np.zeros(k1 - k0)
         # distance of each fix from the dead reckoning, before its reset
+        n_sel = int(sel.sum())
         _, R, V, Cs, acc = strapdown.run_kernel(
             x, dth[k0:k1], dvv[k0:k1], dt_nom, h_ref, gains, (fix_sample[sel] - k0).astype(np.int64),
             fx["lat"][sel] if len(fix_sample) else np.zeros(0), fx["lon"][sel] if len(fix_sample) else np.zeros(0),
-            cfg.coarse_gate_m, 1, k0 + 1)
+            cfg.coarse_gate_m, 1, k0 + 1, np.zeros((n_sel, 3)), False, False, 0.0, 0.0, np.zeros(0, np.int64),
+            np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(4))
         m = (p.node_n > k0) & (p.node_n <= k1)
         ii = p.node_n[m] - 1 - k0
         C[m], r[m], v[m] = Cs[ii], R[ii], V[ii]

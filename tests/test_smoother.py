@@ -228,3 +228,10 @@ def test_truncated_log_is_smoothed_up_to_the_cut_with_a_warning(nav6, tmp_path):
     sol = smooth(log)
     assert any("truncated" in w for w in sol.summary["warnings"])
     assert sol.t_s[-1] < 6 * 3600 - 600
+
+
+def test_platform_ins_logs_are_refused_with_a_reason(tmp_path_factory):
+    path, _ = _sim(tmp_path_factory, "semi", voyage={"duration_h": 0.05, "route": [[45.0, 10.0]]},
+                   ins={"type": "semi_analytic", "rate_hz": 10.0}, fixes={"interval_h": 0.01})
+    with pytest.raises(SmootherError, match="semi_analytic"):
+        smooth(read_log(path))
