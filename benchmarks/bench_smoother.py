@@ -94,7 +94,7 @@ def part_accuracy(seeds: int) -> None:
         zs.append(z)
         fr.append(np.mean(np.abs(z) < 3, axis=0))
         p = sol.summary["parameters"]
-        zb = {k.replace("_bias_", "")[:2]: (v["estimate"] - v["truth"]) / v["sigma"]
+        zb = {k.replace("_bias_", "_").rsplit("_", 1)[0]: (v["estimate"] - v["truth"]) / v["sigma"]
               for k, v in p.items() if "bias" in k and v["truth"] is not None}
         bias_ok.append(all(abs(x) <= 3 for x in zb.values()))
         print(f"[accuracy] seed {seed}: smoothed {rms_s[-1]:.1f} m, reset {rms_r[-1]:.1f} m, free {rms_f[-1]:.1f} m, "
