@@ -235,3 +235,14 @@ def test_platform_ins_logs_are_refused_with_a_reason(tmp_path_factory):
                    ins={"type": "semi_analytic", "rate_hz": 10.0}, fixes={"interval_h": 0.01})
     with pytest.raises(SmootherError, match="semi_analytic"):
         smooth(read_log(path))
+
+
+def test_an_empty_log_is_a_clear_error(tmp_path, capsys):
+    from ins_fg.io.mcap_log import LogWriter
+
+    empty = tmp_path / "empty.mcap"
+    with LogWriter(empty, 0):
+        pass
+    out = tmp_path / "sol.mcap"
+    assert main(["smooth", str(empty), "-o", str(out)]) == 2
+    assert "no /imu samples" in capsys.readouterr().err and not out.exists()

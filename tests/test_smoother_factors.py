@@ -82,6 +82,19 @@ def _fd_check(fun, args, which, dims, steps, retract):
     return J
 
 
+def rot(C, c, h):
+    """Perturb rotations on the body side by h rad about axis c."""
+    e = np.zeros(3)
+    e[c] = h
+    return C @ exp_so3(e)
+
+
+def add(x, c, h):
+    """Perturb column c of stacked vectors by h."""
+    x[:, c] += h
+    return x
+
+
 def test_imu_factor_jacobians_match_finite_differences(rolling_ship):
     log, traj = rolling_ship
     pre, tn = _preintegrate(log)
@@ -97,15 +110,6 @@ def test_imu_factor_jacobians_match_finite_differences(rolling_ship):
 
     def f(Ci, ri, vi, Cj, rj, vj, b):
         return F.imu_residuals(pk, Ci, ri, vi, Cj, rj, vj, b, jacobians=False)
-
-    def rot(C, c, h):
-        e = np.zeros(3)
-        e[c] = h
-        return C @ exp_so3(e)
-
-    def add(x, c, h):
-        x[:, c] += h
-        return x
 
     args = [Ci, ri, vi, Cj, rj, vj, b]
     for node, J in ((0, Ji), (1, Jj)):
@@ -130,15 +134,6 @@ def test_measurement_jacobians_match_finite_differences():
     fix_r = r + rng.normal(0, 10, (n, 3))
     cov = np.array([np.diag([25.0, 16.0, 100.0])] * n)
     dt = rng.uniform(-1, 1, n)
-
-    def rot(C, c, h):
-        e = np.zeros(3)
-        e[c] = h
-        return C @ exp_so3(e)
-
-    def add(x, c, h):
-        x[:, c] += h
-        return x
 
     def nav_num(f, C, r, v):
         args = [C, r, v]
