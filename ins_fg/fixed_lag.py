@@ -67,6 +67,7 @@ def smooth_fixed_lag(log, cfg: S.SmootherConfig, noise_src: str, wall0: float) -
     L = S._Layout(p)
     x, fix_gate, stats = S.start_state(p, cfg, L)
     stats["preintegrate_s"] = t_b - t_a
+    stats["initial_guess_s"] = time.perf_counter() - t_b
     stats["marginals_s"] = 0.0
     wts = S._Weights(p)
     N = len(p.node_t)

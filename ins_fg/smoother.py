@@ -367,18 +367,19 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
     nav = log.nav.get("/ins/nav")
     if cfg.init == "log" and nav is not None and len(nav):
         # the smoother starts where the INS's own output starts: that is the state it knows
-        keep = t > round(nav.t_s[0] * 1e9) + 1
-        if keep.sum() < 2:
+        i0 = int(np.searchsorted(t, round(nav.t_s[0] * 1e9) + 1, side="right"))  # t is increasing: a view
+        if len(t) - i0 < 2:
             raise SmootherError(f"{log.path}: no /imu samples after the first /ins/nav record")
-        t, th, dv = t[keep], th[keep], dv[keep]
-        gaps = [dict(g, sample=g["sample"] - int((~keep).sum())) for g in gaps if g["sample"] - int((~keep).sum()) > 0]
+        t, th, dv = t[i0:], th[i0:], dv[i0:]
+        gaps = [dict(g, sample=g["sample"] - i0) for g in gaps if g["sample"] - i0 > 0]
     dt_nom = dt_nom_ns / 1e9
     warnings: list[str] = list(log.warnings)
     rejected: list[dict] = []
     t0_ns = int(round(nav.t_s[0] * 1e9)) if (cfg.init == "log" and nav is not None and len(nav)) else int(t[0] - dt_nom_ns)
     n_samp = len(t)
     # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
-    dth, dvv = th.astype(float).copy(), dv.astype(float).copy()
+    dth, dvv = (th.astype(float, copy=True), dv.astype(float, copy=True)) if gaps else \
+        (np.asarray(th, float), np.asarray(dv, float))
     for g in gaps:
         i = g["sample"]
         fac = (t[i] - t[i - 1]) / dt_nom_ns
@@ -935,13 +936,16 @@ def _optimise(p: _Problem, L: _Layout, x: _State, cfg: SmootherConfig, fix_activ
         stats["solve_s"] += t3 - t2
         stats["iterations"] += 1
         step = 1.0
+        decreased = False
         for _ in range(8):
             xn = x.retract_range(step * d, L, lo)
             c1 = _cost(blocks(xn))
             if c1 <= c0 * (1 + 1e-12):
+                decreased = True
                 break
             step *= 0.5
-        else:
+        stats["line_search_s"] = stats.get("line_search_s", 0.0) + time.perf_counter() - t3
+        if not decreased:
             # no decrease even along a short step: converged to round-off (or stuck: say so)
             if np.max(np.abs(d / L.scale[None, :])) > 1.0:
                 stats["warnings"].append(f"iteration {stats['iterations']}: no decrease along the Gauss-Newton step")
@@ -986,6 +990,7 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     wall0 = time.perf_counter()
     if not isinstance(log, VoyageLog):
         log = read_log(log)
+    t_read = time.perf_counter() - wall0
     cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
     if cfg.method == "fixed-lag":
         from .fixed_lag import smooth_fixed_lag
@@ -996,7 +1001,9 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     t_b = time.perf_counter()
     L = _Layout(p)
     x, fix_active, stats = start_state(p, cfg, L)
+    stats["read_s"] = t_read
     stats["preintegrate_s"] = t_b - t_a
+    stats["initial_guess_s"] = time.perf_counter() - t_b
     wts = _Weights(p)
     # stage 1: least squares on the fixes that agree with the dead reckoning
     x = _optimise(p, L, x, cfg, fix_active, wts, False, cfg.max_iterations, stats)
@@ -1155,7 +1162,8 @@ def make_solution(p, L: _Layout, x: _State, cov: NDArray, wts: _Weights, cfg: Sm
         "method": cfg.method, "nodes": len(p.node_t), "node_interval_s": cfg.node_interval_s,
         "iterations": int(stats["iterations"]), "final_cost": float(stats["cost"]),
         "final_error": float(stats["cost"]),
-        "time_split_s": {k: float(stats.get(k, 0.0)) for k in ("preintegrate_s", "build_s", "graph_s", "solve_s", "marginals_s")},
+        "time_split_s": {k: float(stats.get(k, 0.0)) for k in ("read_s", "preintegrate_s", "initial_guess_s", "build_s",
+                                                              "graph_s", "solve_s", "line_search_s", "marginals_s")},
         "imu_noise_from": noise_src,
         "initial_state_from": p.x0["source"],
         "measurements": meas, "rejected": rejected,
