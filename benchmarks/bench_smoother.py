@@ -192,7 +192,7 @@ def part_pyins(hours: float) -> None:
     inc = pyins.strapdown.compute_increments_from_imu(imu, "increment")
     pva = pd.Series({"lat": ins.lat_deg[0], "lon": ins.lon_deg[0], "alt": ins.height_m[0], "VN": ins.vel_ned_mps[0, 0],
                      "VE": ins.vel_ned_mps[0, 1], "VD": ins.vel_ned_mps[0, 2], "roll": ins.rpy_deg[0, 0],
-                     "pitch": ins.rpy_deg[0, 1], "heading": ins.rpy_deg[0, 2]})
+                     "pitch": ins.rpy_deg[0, 1], "heading": ins.rpy_deg[0, 2]}, name=float(ins.t_s[0]))
     fx = log.fixes
     m = fx["t_s"] >= ins.t_s[0]
     pos = pd.DataFrame({"lat": fx["lat_deg"][m], "lon": fx["lon_deg"][m], "alt": fx["height_m"][m]}, index=fx["t_s"][m])
