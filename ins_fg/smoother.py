@@ -46,6 +46,8 @@ factor's own model error: gravity is interpolated linearly between nodes, and 1 
 within a 10 s interval changes gravitation by about 3e-6 m/s^2 (3e-5 m/s over the interval)."""
 ARW_FLOOR_DEG_RTH = 1e-4
 """Smallest gyro angle random walk the smoother assumes, deg/sqrt(h)."""
+INPUT_TOPICS = ("/imu", "/ins/nav", "/fix", "/log", "/heading", "/depth")
+"""What the smoother reads from a voyage log (the truth is not decoded)."""
 STEP_TOL = 0.02
 """Convergence: the largest step, in units of the state scales (1e-5 rad, 1 m, 1 cm/s, 1e-8 rad/s,
 1e-5 m/s^2, 1 cm/s, 1e-4), is below this."""
@@ -989,7 +991,7 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
 
     wall0 = time.perf_counter()
     if not isinstance(log, VoyageLog):
-        log = read_log(log)
+        log = read_log(log, topics=list(INPUT_TOPICS))
     t_read = time.perf_counter() - wall0
     cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
     if cfg.method == "fixed-lag":
