@@ -472,11 +472,10 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> _Problem:
         cov[vz, 2, :] = 0.0
         cov[vz, :, 2] = 0.0
         cov[vz, 2, 2] = 1e12
-        fixes = {"node": node_of, "idx": ki, "dt_s": fix_t[ki] - node_t[node_of], "lat": lat, "lon": lon, "h": h, "r_e": frames.ecef_from_lla(lat, lon, h),
-                 "cov": cov, "t_s": fix_t[ki], "all_t_s": fix_t, "all_lat": fx["lat_deg"], "all_lon": fx["lon_deg"],
-                 "all_h": fx["height_m"], "all_cov": fx["cov_enu_m2"], "all_kind": fx.get("kind")}
+        fixes = {"node": node_of, "idx": ki, "dt_s": fix_t[ki] - node_t[node_of], "lat": lat, "lon": lon, "h": h,
+                 "r_e": frames.ecef_from_lla(lat, lon, h), "cov": cov, "t_s": fix_t[ki]}
     else:
-        fixes.update({"t_s": np.zeros(0), "all_t_s": np.zeros(0)})
+        fixes["t_s"] = np.zeros(0)
     n_thinned = int((~fix_keep).sum() - len([r for r in rejected if r["topic"] == "/fix"])) if len(fix_t) else 0
 
     # log speed, heading, height at nodes
@@ -901,9 +900,9 @@ class _Weights:
         """Recompute the weights of the measurements on nodes ``[lo, hi)`` from their unweighted
         whitened residuals."""
         hi = len(p.node_t) if hi is None else hi
-        for kind, arr, nodes, fn in (("fix", self.fix, p.fixes["node"], None),
-                                     ("heading", self.head, p.headm["node"] if p.headm else None, None),
-                                     ("log", self.log, p.logm["node"] if p.logm else None, None)):
+        for kind, arr, nodes in (("fix", self.fix, p.fixes["node"]),
+                                 ("heading", self.head, p.headm["node"] if p.headm else None),
+                                 ("log", self.log, p.logm["node"] if p.logm else None)):
             if nodes is None or len(nodes) == 0:
                 continue
             m = (nodes >= lo) & (nodes < hi)
