@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from ins_fg import frames
 from ins_fg.earth import GM_M3PS2, OMEGA_IE_RADPS
+from ins_fg.ins.strapdown import expm_entries
 from ins_fg.rotations import exp_so3, jr_inv, log_so3, skew
 
 NAV_DIM = 9
@@ -67,9 +68,8 @@ def _supersample_kernel(dth, dv, seg_start, seg_end):
     C = np.empty((3, 3))
     T = np.empty((3, 3))
     for k in range(n):
-        for r in range(3):
-            for c in range(3):
-                C[r, c] = 1.0 if r == c else 0.0
+        C[:, :] = 0.0
+        C[0, 0] = C[1, 1] = C[2, 2] = 1.0
         vs0 = vs1 = vs2 = 0.0
         # the coning and sculling terms couple to the previous raw sample, if any
         j = seg_start[k] - 1 if seg_start[k] > 0 else seg_start[k]
@@ -89,29 +89,12 @@ def _supersample_kernel(dth, dv, seg_start, seg_end):
             vs2 += C[2, 0] * s0 + C[2, 1] * s1 + C[2, 2] * s2
             c0, c1, c2 = _cross(p0, p1, p2, a0, a1, a2)
             f0, f1, f2 = a0 + c0 / 12.0, a1 + c1 / 12.0, a2 + c2 / 12.0
-            th2 = f0 * f0 + f1 * f1 + f2 * f2
-            if th2 < 1e-12:
-                ca, cb = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
-            else:
-                t = np.sqrt(th2)
-                ca, cb = np.sin(t) / t, (1.0 - np.cos(t)) / th2
-            # E = I + ca K + cb K^2, K = [f]x
-            E00 = 1.0 - cb * (f1 * f1 + f2 * f2)
-            E11 = 1.0 - cb * (f0 * f0 + f2 * f2)
-            E22 = 1.0 - cb * (f0 * f0 + f1 * f1)
-            E01 = -ca * f2 + cb * f0 * f1
-            E10 = ca * f2 + cb * f0 * f1
-            E02 = ca * f1 + cb * f0 * f2
-            E20 = -ca * f1 + cb * f0 * f2
-            E12 = -ca * f0 + cb * f1 * f2
-            E21 = ca * f0 + cb * f1 * f2
+            E00, E01, E02, E10, E11, E12, E20, E21, E22 = expm_entries(f0, f1, f2)
             for r in range(3):
                 T[r, 0] = C[r, 0] * E00 + C[r, 1] * E10 + C[r, 2] * E20
                 T[r, 1] = C[r, 0] * E01 + C[r, 1] * E11 + C[r, 2] * E21
                 T[r, 2] = C[r, 0] * E02 + C[r, 1] * E12 + C[r, 2] * E22
-            for r in range(3):
-                for c in range(3):
-                    C[r, c] = T[r, c]
+            C[:, :] = T
             p0, p1, p2 = a0, a1, a2
             q0, q1, q2 = b0, b1, b2
         tr = min(max((C[0, 0] + C[1, 1] + C[2, 2] - 1.0) / 2.0, -1.0), 1.0)
@@ -263,12 +246,6 @@ def gravity_gradient(r_e_m: NDArray) -> NDArray:
     return -GM_M3PS2 / rn**3 * (np.eye(3) - 3.0 * u * np.swapaxes(u, -1, -2))
 
 
-def _rz_active(a: NDArray) -> NDArray:
-    c, s = np.cos(a), np.sin(a)
-    z, o = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
 def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, C_j: NDArray, r_j: NDArray,
                   v_j: NDArray, bias_i: NDArray, jacobians: bool = True):
     """Residuals (and Jacobians) of ``n`` IMU factors between consecutive node states.
@@ -288,7 +265,7 @@ def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, 
     J_b : (n, 9, 6) Jacobian with respect to the bias.
     """
     tau = pre.dt_s
-    E = _rz_active(OMEGA_IE_RADPS * tau)
+    E = frames.rot_z(OMEGA_IE_RADPS * tau)  # ECEF at t_j -> ECEF at t_i
     db = bias_i - pre.bias_hat
     corr = np.einsum("nij,nj->ni", pre.H_bias, db)
     dR = pre.dR @ exp_so3(corr[:, 0:3])

@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import earth, frames
 from ..earth import OMEGA_IE_RADPS
+from ..rotations import skew
 from ..voyage import Trajectory
 
 STATE_NAMES = ("dr_n_m", "dr_e_m", "dv_n_mps", "dv_e_mps", "psi_n_rad", "psi_e_rad", "psi_d_rad")
@@ -120,13 +121,6 @@ def trajectory_inputs(traj: Trajectory, t_s: ArrayLike, ins_type: str, azimuth: 
     return TrajectoryInputs(t, lat, h, v_n, f_n, C_ng, C_na)
 
 
-def _skew(w: NDArray) -> NDArray:
-    Z = np.zeros(w.shape[:-1] + (3, 3))
-    Z[..., 0, 1], Z[..., 0, 2], Z[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    Z[..., 1, 0], Z[..., 2, 0], Z[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    return Z
-
-
 def system_matrices(inp: TrajectoryInputs) -> tuple[NDArray, NDArray]:
     """F (n, 7, 7) and G (n, 7, 6) of the error model at the trajectory samples.
 
@@ -146,14 +140,14 @@ def system_matrices(inp: TrajectoryInputs) -> tuple[NDArray, NDArray]:
     F[:, 0, 1] = rho[:, 2]
     F[:, 1, 0] = -rho[:, 2]
     # velocity: -psi x f = f x psi; Coriolis; gravity from the position error
-    Sf = _skew(f)
+    Sf = skew(f)
     F[:, 2:4, 4:7] = Sf[:, 0:2, :]
     F[:, 2, 3] = cor[:, 2]
     F[:, 3, 2] = -cor[:, 2]
     F[:, 2, 0] = -g / (R_N + h)
     F[:, 3, 1] = -g / (R_E + h)
     # platform: psi' = -omega_in x psi
-    F[:, 4:7, 4:7] = -_skew(w_in)
+    F[:, 4:7, 4:7] = -skew(w_in)
     G = np.zeros((n, N_STATES, N_INPUTS))
     G[:, 2:4, 3:6] = inp.C_n_accel[:, 0:2, :]
     G[:, 4:7, 0:3] = -inp.C_n_gyro

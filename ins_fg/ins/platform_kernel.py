@@ -40,7 +40,7 @@ import numpy as np
 
 from .. import frames
 from ..earth import A_M, B_M, E2, EP2, OMEGA_IE_RADPS, normal_gravity_mps2
-from .strapdown import _expm
+from .strapdown import _expm, advance_position, ecef_velocity_step
 
 SEMI, GEO = 0, 1
 AZ_NORTH, AZ_FREE, AZ_WANDER = 0, 1, 2
@@ -622,49 +622,16 @@ def run_analytic(Cpc, Pi, sv, dv_e, eg, ea, h_ref, gains, dt, k0,
         e0 = Cm[0, 0] * dq[0] + Cm[0, 1] * dq[1] + Cm[0, 2] * dq[2]
         e1 = Cm[1, 0] * dq[0] + Cm[1, 1] * dq[1] + Cm[1, 2] * dq[2]
         e2 = Cm[2, 0] * dq[0] + Cm[2, 1] * dq[1] + Cm[2, 2] * dq[2]
-        rm0 = r[0] + 0.5 * dt * v[0]
-        rm1 = r[1] + 0.5 * dt * v[1]
-        rm2 = r[2] + 0.5 * dt * v[2]
-        lat, lon, h = _geo(rm0, rm1, rm2)
-        cl, sl, co, so = np.cos(lat), np.sin(lat), np.cos(lon), np.sin(lon)
-        up0, up1, up2 = cl * co, cl * so, sl
-        g = normal_gravity_mps2(lat, h)
-        gx, gy, gz = -g * up0, -g * up1, -g * up2
-        vm0 = v[0] + 0.5 * (e0 + (gx + 2.0 * Om * v[1]) * dt)
-        vm1 = v[1] + 0.5 * (e1 + (gy - 2.0 * Om * v[0]) * dt)
-        vm2 = v[2] + 0.5 * (e2 + gz * dt)
-        dh = h + 0.5 * dt * (vm0 * up0 + vm1 * up1 + vm2 * up2) - h_ref[i]
-        av = -(k2 * dh + a_corr) * dt
-        nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
-        nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
-        nv2 = v[2] + e2 + gz * dt + av * up2
+        nv0, nv1, nv2, dh, up0, up1, up2, x0, x1, x2 = ecef_velocity_step(
+            r, v, e0, e1, e2, dt, h_ref[i], k2, a_corr, damp_on and have_vref, vref, K1, K2)
         tk = k * dt
         ck, sk = np.cos(Om * tk), np.sin(Om * tk)
         if damp_on and have_vref:
-            d0, d1, d2 = vm0 - vref[0], vm1 - vref[1], vm2 - vref[2]
-            du = d0 * up0 + d1 * up1 + d2 * up2
-            d0, d1, d2 = d0 - du * up0, d1 - du * up1, d2 - du * up2
-            nv0 -= K1 * d0 * dt
-            nv1 -= K1 * d1 * dt
-            nv2 -= K1 * d2 * dt
-            # K2: turn the platform model by the transport rate of K2 (v - v_ref)
-            dn = -sl * co * d0 - sl * so * d1 + cl * d2
-            de = -so * d0 + co * d1
-            w2 = 1.0 - E2 * sl * sl
-            R_E = A_M / np.sqrt(w2)
-            R_N = R_E * (1.0 - E2) / w2
-            rn, re = K2 * de / (R_E + h), -K2 * dn / (R_N + h)
-            x0 = (-sl * co * rn - so * re) * dt
-            x1 = (-sl * so * rn + co * re) * dt
-            x2 = (cl * rn) * dt
-            # rotate the model by -X^e in ECEF, expressed in inertial axes at t_k
+            # K2: rotate the platform model by -X^e in ECEF, expressed in inertial axes at t_k
             xi0, xi1 = ck * x0 - sk * x1, sk * x0 + ck * x1
             Cpc[:, :] = _mm(_expm(-xi0, -xi1, -x2), Cpc)
         a_corr += k3 * dh * dt
-        r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
-        r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
-        r[2] += 0.5 * (v[2] + nv2) * dt - k1 * dh * dt * up2
-        v[0], v[1], v[2] = nv0, nv1, nv2
+        advance_position(r, v, nv0, nv1, nv2, dh, k1, dt, up0, up1, up2)
         if k % 1000 == 0:
             Pi[:, :] = _orth(Pi)
             Cpc[:, :] = _orth(Cpc)

@@ -71,7 +71,9 @@ def initial_state(r_e_m: NDArray, v_e_mps: NDArray, C_es: NDArray) -> NDArray:
 
 
 @numba.njit(cache=True)
-def _expm(p0, p1, p2):
+def expm_entries(p0, p1, p2):
+    """The nine entries (row by row) of the rotation matrix of the rotation vector ``p`` (rad),
+    with no allocation: for the inner loops."""
     th2 = p0 * p0 + p1 * p1 + p2 * p2
     if th2 < 1e-12:
         a = 1.0 - th2 / 6.0
@@ -80,17 +82,83 @@ def _expm(p0, p1, p2):
         th = np.sqrt(th2)
         a = np.sin(th) / th
         b = (1.0 - np.cos(th)) / th2
+    return (1.0 - b * (p1 * p1 + p2 * p2), -a * p2 + b * p0 * p1, a * p1 + b * p0 * p2,
+            a * p2 + b * p0 * p1, 1.0 - b * (p0 * p0 + p2 * p2), -a * p0 + b * p1 * p2,
+            -a * p1 + b * p0 * p2, a * p0 + b * p1 * p2, 1.0 - b * (p0 * p0 + p1 * p1))
+
+
+@numba.njit(cache=True)
+def _expm(p0, p1, p2):
+    E00, E01, E02, E10, E11, E12, E20, E21, E22 = expm_entries(p0, p1, p2)
     E = np.empty((3, 3))
-    E[0, 0] = 1.0 - b * (p1 * p1 + p2 * p2)
-    E[1, 1] = 1.0 - b * (p0 * p0 + p2 * p2)
-    E[2, 2] = 1.0 - b * (p0 * p0 + p1 * p1)
-    E[0, 1] = -a * p2 + b * p0 * p1
-    E[1, 0] = a * p2 + b * p0 * p1
-    E[0, 2] = a * p1 + b * p0 * p2
-    E[2, 0] = -a * p1 + b * p0 * p2
-    E[1, 2] = -a * p0 + b * p1 * p2
-    E[2, 1] = a * p0 + b * p1 * p2
+    E[0, 0], E[0, 1], E[0, 2] = E00, E01, E02
+    E[1, 0], E[1, 1], E[1, 2] = E10, E11, E12
+    E[2, 0], E[2, 1], E[2, 2] = E20, E21, E22
     return E
+
+
+@numba.njit(cache=True)
+def ecef_velocity_step(r, v, e0, e1, e2, dt, h_ref, k2, a_corr, damp, vref, K1, K2):
+    """One ECEF velocity step shared by the ECEF computers (strapdown, analytic platform).
+
+    ``e`` is the specific-force velocity increment in ECEF. Gravity and Coriolis are taken at the
+    mid-interval state; the height loop acts along the vertical at the mid-interval position
+    (``dh`` is the mid-interval height error); with ``damp``, the horizontal part of ``v - vref``
+    is fed back with gain ``K1`` (1/s) and ``K2`` turns the level frame by the transport rate of
+    ``K2 (v - vref)``.
+
+    Returns
+    -------
+    nv0, nv1, nv2 : the new ECEF velocity, m/s.
+    dh : mid-interval height error, m.
+    up0, up1, up2 : the mid-interval vertical (ECEF unit vector).
+    x0, x1, x2 : the ECEF rotation vector of the K2 correction over the step, rad (zero without
+        damping); the caller turns its attitude model by ``exp(-x)``.
+    """
+    Om = OMEGA_IE_RADPS
+    rm0 = r[0] + 0.5 * dt * v[0]
+    rm1 = r[1] + 0.5 * dt * v[1]
+    rm2 = r[2] + 0.5 * dt * v[2]
+    lat, lon, h = _geo(rm0, rm1, rm2)
+    cl, sl, co, so = np.cos(lat), np.sin(lat), np.cos(lon), np.sin(lon)
+    up0, up1, up2 = cl * co, cl * so, sl
+    g = normal_gravity_mps2(lat, h)
+    gx, gy, gz = -g * up0, -g * up1, -g * up2
+    vm0 = v[0] + 0.5 * (e0 + (gx + 2.0 * Om * v[1]) * dt)
+    vm1 = v[1] + 0.5 * (e1 + (gy - 2.0 * Om * v[0]) * dt)
+    vm2 = v[2] + 0.5 * (e2 + gz * dt)
+    dh = h + 0.5 * dt * (vm0 * up0 + vm1 * up1 + vm2 * up2) - h_ref
+    av = -(k2 * dh + a_corr) * dt
+    nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
+    nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
+    nv2 = v[2] + e2 + gz * dt + av * up2
+    x0 = x1 = x2 = 0.0
+    if damp:
+        d0, d1, d2 = vm0 - vref[0], vm1 - vref[1], vm2 - vref[2]
+        du = d0 * up0 + d1 * up1 + d2 * up2
+        d0, d1, d2 = d0 - du * up0, d1 - du * up1, d2 - du * up2
+        nv0 -= K1 * d0 * dt
+        nv1 -= K1 * d1 * dt
+        nv2 -= K1 * d2 * dt
+        dn = -sl * co * d0 - sl * so * d1 + cl * d2
+        de = -so * d0 + co * d1
+        w2 = 1.0 - E2 * sl * sl
+        R_E = A_M / np.sqrt(w2)
+        R_N = R_E * (1.0 - E2) / w2
+        rn, re = K2 * de / (R_E + h), -K2 * dn / (R_N + h)
+        x0 = (-sl * co * rn - so * re) * dt
+        x1 = (-sl * so * rn + co * re) * dt
+        x2 = (cl * rn) * dt
+    return nv0, nv1, nv2, dh, up0, up1, up2, x0, x1, x2
+
+
+@numba.njit(cache=True)
+def advance_position(r, v, nv0, nv1, nv2, dh, k1, dt, up0, up1, up2):
+    """Trapezoidal position step with the height loop's position feedback; sets ``v`` to ``nv`` (in place)."""
+    r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
+    r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
+    r[2] += 0.5 * (v[2] + nv2) * dt - k1 * dh * dt * up2
+    v[0], v[1], v[2] = nv0, nv1, nv2
 
 
 @numba.njit(cache=True)
@@ -169,43 +237,12 @@ def run_kernel(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_lon, re
         c1 = C[1, 0] * u0 + C[1, 1] * u1 + C[1, 2] * u2
         e0 += 0.5 * Om * dt * c1
         e1 -= 0.5 * Om * dt * c0
-        # gravity and Coriolis at the mid-interval state
-        rm0 = r[0] + 0.5 * dt * v[0]
-        rm1 = r[1] + 0.5 * dt * v[1]
-        rm2 = r[2] + 0.5 * dt * v[2]
-        lat, lon, h = _geo(rm0, rm1, rm2)
-        cl, sl, co, so = np.cos(lat), np.sin(lat), np.cos(lon), np.sin(lon)
-        up0, up1, up2 = cl * co, cl * so, sl
-        g = normal_gravity_mps2(lat, h)
-        gx, gy, gz = -g * up0, -g * up1, -g * up2
-        vm0 = v[0] + 0.5 * (e0 + (gx + 2.0 * Om * v[1]) * dt)
-        vm1 = v[1] + 0.5 * (e1 + (gy - 2.0 * Om * v[0]) * dt)
-        vm2 = v[2] + 0.5 * (e2 + gz * dt)
-        # height loop (external reference); dh at mid-interval
-        dh = h + 0.5 * dt * (vm0 * up0 + vm1 * up1 + vm2 * up2) - h_ref[i]
-        av = -(k2 * dh + a_corr) * dt
-        nv0 = v[0] + e0 + (gx + 2.0 * Om * vm1) * dt + av * up0
-        nv1 = v[1] + e1 + (gy - 2.0 * Om * vm0) * dt + av * up1
-        nv2 = v[2] + e2 + gz * dt + av * up2
+        nv0, nv1, nv2, dh, up0, up1, up2, x0, x1, x2 = ecef_velocity_step(
+            r, v, e0, e1, e2, dt, h_ref[i], k2, a_corr, damp_on and have_vref, vref, K1, K2)
         if damp_on and have_vref:
-            d0, d1, d2 = vm0 - vref[0], vm1 - vref[1], vm2 - vref[2]
-            du = d0 * up0 + d1 * up1 + d2 * up2
-            d0, d1, d2 = d0 - du * up0, d1 - du * up1, d2 - du * up2
-            nv0 -= K1 * d0 * dt
-            nv1 -= K1 * d1 * dt
-            nv2 -= K1 * d2 * dt
-            dn = -sl * co * d0 - sl * so * d1 + cl * d2
-            de = -so * d0 + co * d1
-            R_E = A_M / np.sqrt(1.0 - E2 * sl * sl)
-            R_N = R_E * (1.0 - E2) / (1.0 - E2 * sl * sl)
-            rn, re = K2 * de / (R_E + h), -K2 * dn / (R_N + h)
-            Xd = _expm(-(-sl * co * rn - so * re) * dt, -(-sl * so * rn + co * re) * dt, -(cl * rn) * dt)
-            C = Xd @ C
+            C = _expm(-x0, -x1, -x2) @ C
         a_corr += k3 * dh * dt
-        r[0] += 0.5 * (v[0] + nv0) * dt - k1 * dh * dt * up0
-        r[1] += 0.5 * (v[1] + nv1) * dt - k1 * dh * dt * up1
-        r[2] += 0.5 * (v[2] + nv2) * dt - k1 * dh * dt * up2
-        v[0], v[1], v[2] = nv0, nv1, nv2
+        advance_position(r, v, nv0, nv1, nv2, dh, k1, dt, up0, up1, up2)
         # attitude
         E = _expm(ph0, ph1, ph2)
         M = C @ E
