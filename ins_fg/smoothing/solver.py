@@ -1,0 +1,454 @@
+"""The solver shared by every smoothing problem: it knows no IMU, no INS type and no topic.
+
+A problem is a chain of ``n`` node variables of one tangent dimension ``D`` (node ``k`` linked to
+``k + 1`` by its process model), plus optionally one *static* variable of dimension ``P`` shared by
+all of them (constant drifts, calibration coefficients). A problem hands the solver its residuals
+as **blocks**, vectorised over the rows of one kind:
+
+``(kind, keys, A_list, b)``
+    ``kind`` (str) names the factor kind (``"between"`` for the process model, ``"prior"`` for
+    a prior, anything else for a measurement). ``keys`` is ``(n, m)``: node indices, or
+    :data:`STATIC` for the static variable. ``A_list`` holds ``m`` Jacobians, ``(n, r, D)`` for a
+    node key and ``(n, r, P)`` for the static one, in *natural* units. ``b`` is ``(n, r)``, the
+    whitened residual at the current state: the linearised residual is ``b + A dx``.
+
+``"between"`` blocks have keys ``(k, k + 1)`` or ``(k, k + 1, STATIC)``; they define the chain's
+intervals. The graph stacks each interval's rows with the measurement rows of its first node (the
+last node's go to the last interval) into one ``gtsam.JacobianFactor``, so Python builds about
+``n`` factors rather than ``6 n``. Every column is multiplied by its scale (:class:`Space`) before
+GTSAM sees it, so that states in metres and in radians per second keep their precision.
+
+Elimination is QR in time order with the static variable last: each conditional is on the next
+node (and the static variable), so the Bayes net is a chain and the marginal covariances follow by
+an O(n) backward recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no
+normal equations formed.
+
+:func:`gauss_newton` runs Gauss-Newton with a backtracking line search over the nodes
+``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
+confirms it), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
+each step. :func:`marginalise` eliminates the oldest nodes of a fixed-lag window into one linear
+factor on the first node that stays.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InsFgError
+
+STATIC = -1
+"""Key of the static variable in a block's ``keys``."""
+STALL_PROMISE = 1e-3
+"""Without a decrease along the step, the solver has converged if the linear model promised less
+than this fraction of the cost."""
+STEP_TOL = 0.02
+"""Converged when the largest step is below this many state scales."""
+
+
+class SolverError(InsFgError):
+    """An internal inconsistency of a problem's blocks (a bug, not bad input)."""
+
+
+@dataclass(frozen=True)
+class Space:
+    """The variables' dimensions and natural scales.
+
+    Attributes
+    ----------
+    D : int, node tangent dimension.
+    scale : (D,) natural scale of each node state (its unit of order one).
+    P : int, static variable dimension (0: no static variable).
+    static_scale : (P,) natural scale of each static parameter.
+    """
+
+    D: int
+    scale: NDArray
+    P: int = 0
+    static_scale: NDArray = field(default_factory=lambda: np.zeros(0))
+
+
+class Problem(Protocol):
+    """What the solver needs from a smoothing problem."""
+
+    space: Space
+
+    def blocks(self, x: Any, lo: int, hi: int, prior: Any) -> list:
+        """Whitened residual blocks of nodes ``[lo, hi)`` (between-node factors ``k -> k + 1`` for
+        ``lo <= k < hi - 1``), with ``prior`` (a :class:`MarginalPrior` or None) in place of the
+        first node's prior when ``lo > 0``."""
+
+    def retract(self, x: Any, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> Any:
+        """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``, natural units)
+        and ``d_static`` applied."""
+
+    def update_weights(self, x: Any, lo: int, hi: int) -> None:
+        """Robust reweighting of the measurements of nodes ``[lo, hi)`` (may do nothing)."""
+
+    def local(self, x: Any, k: int, x_lin: Any) -> tuple[NDArray, NDArray | None]:
+        """The tangent difference ``x (-) x_lin`` at node ``k`` and of the static variable."""
+
+
+def cost(blocks: list) -> float:
+    """Half the sum of squared whitened residuals."""
+    return float(sum(0.5 * np.sum(b**2) for _, _, _, b in blocks))
+
+
+def _sep_factor(g, keys_row: NDArray, As_row: list, b_row: NDArray, space: Space, key_of) -> None:
+    import gtsam
+
+    terms = []
+    for kk, A in zip(keys_row, As_row):
+        s = space.static_scale if kk == STATIC else space.scale
+        terms.append((key_of(int(kk)), A * s[None, :]))
+    mdl = gtsam.noiseModel.Unit.Create(len(b_row))
+    if len(terms) == 1:
+        g.add(gtsam.JacobianFactor(terms[0][0], terms[0][1], -b_row, mdl))
+    elif len(terms) == 2:
+        g.add(gtsam.JacobianFactor(terms[0][0], terms[0][1], terms[1][0], terms[1][1], -b_row, mdl))
+    else:
+        g.add(gtsam.JacobianFactor(terms[0][0], terms[0][1], terms[1][0], terms[1][1], terms[2][0], terms[2][1],
+                                   -b_row, mdl))
+
+
+def graph(blocks: list, space: Space, lo: int, n: int):
+    """A ``gtsam.GaussianFactorGraph`` of the blocks of the window ``[lo, lo + n)``: node ``k`` is
+    GTSAM key ``k - lo``, the static variable key ``n`` (so natural ordering eliminates it last).
+
+    Parameters
+    ----------
+    blocks : list of ``(kind, keys, A_list, b)``, see the module docstring.
+    space : Space
+    lo, n : int, the window's first node and its node count.
+    """
+    import gtsam
+
+    D, P = space.D, space.P
+    sK = n
+
+    def key_of(k: int) -> int:
+        return sK if k == STATIC else k - lo
+
+    g = gtsam.GaussianFactorGraph()
+    between = [blk for blk in blocks if blk[0] == "between"]
+    if len(between) > 1:
+        raise SolverError("internal: more than one between block")
+    if not between:
+        for _, keys, As, b in blocks:
+            for r in range(len(keys)):
+                _sep_factor(g, keys[r], [A[r] for A in As], b[r], space, key_of)
+        return g
+    _, bkeys, Bs, bb = between[0]
+    n_int = len(bkeys)
+    if n_int != n - 1 or int(bkeys[0, 0]) != lo:
+        raise SolverError(f"internal: the between block covers {n_int} intervals from node {int(bkeys[0, 0])}, "
+                          f"the window {n - 1} from node {lo}")
+    has_s = P > 0
+    parts_i, parts_j, parts_s, parts_b = [Bs[0]], [Bs[1]], [], [bb]
+    if has_s:
+        parts_s.append(Bs[2] if bkeys.shape[1] == 3 else np.zeros((n_int, bb.shape[1], P)))
+    for kind, keys, As, b in blocks:
+        if kind == "between":
+            continue
+        node_cols = [c for c in range(keys.shape[1]) if np.all(keys[:, c] != STATIC)]
+        stat_cols = [c for c in range(keys.shape[1]) if np.all(keys[:, c] == STATIC)]
+        if kind == "prior" or len(node_cols) != 1 or len(node_cols) + len(stat_cols) != keys.shape[1]:
+            for r in range(len(keys)):
+                _sep_factor(g, keys[r], [A[r] for A in As], b[r], space, key_of)
+            continue
+        cN = node_cols[0]
+        k = keys[:, cN] - lo
+        A_node = As[cN]
+        A_stat = As[stat_cols[0]] if stat_cols else None
+        # rank the rows within their interval (the last interval also carries the last node's):
+        # each rank puts at most one measurement in each interval's factor
+        slot = np.minimum(k, n_int - 1)
+        order = np.argsort(slot, kind="stable")
+        ks = slot[order]
+        rank = np.empty(len(k), int)
+        rank[order] = np.arange(len(ks)) - np.searchsorted(ks, ks)
+        r = b.shape[1]
+        for rk in range(int(rank.max()) + 1 if len(rank) else 0):
+            sel = np.nonzero(rank == rk)[0]
+            kk = k[sel]
+            onj = kk >= n_int
+            itv = np.minimum(kk, n_int - 1)
+            Pi = np.zeros((n_int, r, D))
+            Pj = np.zeros((n_int, r, D))
+            Pb = np.zeros((n_int, r))
+            Pi[itv[~onj]] = A_node[sel[~onj]]
+            Pj[itv[onj]] = A_node[sel[onj]]
+            Pb[itv] = b[sel]
+            parts_i.append(Pi)
+            parts_j.append(Pj)
+            parts_b.append(Pb)
+            if has_s:
+                Ps = np.zeros((n_int, r, P))
+                if A_stat is not None:
+                    Ps[itv] = A_stat[sel]
+                parts_s.append(Ps)
+            elif A_stat is not None:
+                raise SolverError(f"internal: block {kind!r} has a static column but the space has none")
+    s = space.scale[None, None, :]
+    A_i = np.concatenate(parts_i, axis=1) * s
+    A_j = np.concatenate(parts_j, axis=1) * s
+    B = -np.concatenate(parts_b, axis=1)
+    mdl = gtsam.noiseModel.Unit.Create(B.shape[1])
+    JF = gtsam.JacobianFactor
+    if has_s:
+        A_s = np.concatenate(parts_s, axis=1) * space.static_scale[None, None, :]
+        for m in range(n_int):
+            g.add(JF(m, A_i[m], m + 1, A_j[m], sK, A_s[m], B[m], mdl))
+    else:
+        for m in range(n_int):
+            g.add(JF(m, A_i[m], m + 1, A_j[m], B[m], mdl))
+    return g
+
+
+def eliminate(g):
+    """QR elimination in natural (time) order: a chain Bayes net, the static variable last."""
+    import gtsam
+
+    return g.eliminateSequential(gtsam.Ordering.NaturalGaussianFactorGraph(g), gtsam.EliminateQR)
+
+
+def solve(g, n: int, space: Space, with_model: bool = False):
+    """The Gauss-Newton step of every node and of the static variable, natural units.
+
+    Returns
+    -------
+    d_nodes : (n, D). d_static : (P,) or None.
+    promise : float, only with ``with_model``: the decrease of the cost that the linear model
+        promises for the step (GTSAM's ``error`` of the Gaussian graph at zero minus at the step).
+    """
+    import gtsam
+
+    vv = eliminate(g).optimize()
+    d = np.zeros((n, space.D))
+    for k in range(n):
+        d[k] = vv.at(k)
+    d *= space.scale[None, :]
+    ds = vv.at(n) * space.static_scale if space.P else None
+    if not with_model:
+        return d, ds
+    zero = gtsam.VectorValues()
+    for k in range(n):
+        zero.insert(k, np.zeros(space.D))
+    if space.P:
+        zero.insert(n, np.zeros(space.P))
+    return d, ds, float(g.error(zero) - g.error(vv))
+
+
+@dataclass
+class Marginals:
+    """Marginal covariances, natural units.
+
+    Attributes
+    ----------
+    nodes : (n, D, D) of every node.
+    static : (P, P) of the static variable, or None.
+    cross : (n, D, P) cross-covariance of each node with the static variable, or None.
+    """
+
+    nodes: NDArray
+    static: NDArray | None = None
+    cross: NDArray | None = None
+
+
+def chain_covariances(bn, n: int, space: Space) -> Marginals:
+    """Marginal covariances of every node (and of the static variable) from a chain Bayes net.
+
+    With ``x_k = R^-1 (d - S x_{k+1} - T theta) + R^-1 e``, the joint of ``[x_k; theta]`` follows
+    from that of ``[x_{k+1}; theta]`` backwards: ``P_k = R^-1 R^-T + G Y_{k+1} G^T`` with
+    ``G = -R^-1 [S T]``, O(n), no normal equations.
+    """
+    D, P = space.D, space.P
+    conds = [bn.at(i) for i in range(bn.size())]
+    by_key = {int(c.firstFrontalKey()): c for c in conds}
+    if len(by_key) != n + (1 if P else 0):
+        raise SolverError("internal: the elimination did not give one conditional per variable")
+    R = np.zeros((n, D, D))
+    Sn = np.zeros((n, D, D))
+    Ts = np.zeros((n, D, P))
+    for k in range(n):
+        c = by_key[k]
+        A = c.jacobian()[0]
+        keys = [int(q) for q in c.keys()]
+        R[k] = A[:, :D]
+        col = D
+        for q in keys[1:]:
+            if P and q == n:
+                Ts[k] = A[:, col:col + P]
+                col += P
+            elif q == k + 1:
+                Sn[k] = A[:, col:col + D]
+                col += D
+            else:
+                raise SolverError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
+    Ri = np.linalg.inv(R)
+    Gx = -Ri @ Sn
+    Pn = Ri @ np.swapaxes(Ri, -1, -2)
+    sc = space.scale
+    if not P:
+        for k in range(n - 2, -1, -1):
+            Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
+        return Marginals(Pn * sc[None, :, None] * sc[None, None, :])
+    cs = by_key[n]
+    Rs = cs.jacobian()[0][:, :P]
+    Rsi = np.linalg.inv(Rs)
+    Pss = Rsi @ Rsi.T
+    Gs = -Ri @ Ts
+    Cx = np.zeros((n, D, P))
+    Cx[n - 1] = Gs[n - 1] @ Pss
+    Pn[n - 1] += Gs[n - 1] @ Pss @ Gs[n - 1].T
+    for k in range(n - 2, -1, -1):
+        GC = Gx[k] @ Cx[k + 1]
+        Cx[k] = GC + Gs[k] @ Pss
+        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T + GC @ Gs[k].T + Gs[k] @ GC.T + Gs[k] @ Pss @ Gs[k].T
+    ss = space.static_scale
+    return Marginals(Pn * sc[None, :, None] * sc[None, None, :], Pss * ss[:, None] * ss[None, :],
+                     Cx * sc[None, :, None] * ss[None, None, :])
+
+
+def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
+    """Marginal covariances of the nodes ``[lo, hi)`` at ``x``."""
+    hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
+    g = graph(problem.blocks(x, lo, hi, prior), problem.space, lo, hi - lo)
+    return chain_covariances(eliminate(g), hi - lo, problem.space)
+
+
+def new_stats() -> dict:
+    """The solver's counters: iterations, cost and time split (s), convergence, warnings."""
+    return {"iterations": 0, "build_s": 0.0, "graph_s": 0.0, "solve_s": 0.0, "line_search_s": 0.0, "cost": np.nan,
+            "converged": False, "warnings": []}
+
+
+def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None, prior: Any = None,
+                 robust: bool = False, max_iterations: int = 20, stats: dict | None = None) -> Any:
+    """Gauss-Newton with a backtracking line search over nodes ``[lo, hi)`` (the others fixed).
+
+    Parameters
+    ----------
+    problem : Problem
+    x : the problem's state (every node; only ``[lo, hi)`` move).
+    lo, hi : int, the window.
+    prior : MarginalPrior or None, the marginal of everything before ``lo``.
+    robust : bool, reweight (``problem.update_weights``) before every step.
+    max_iterations : int
+    stats : dict, updated in place (see :func:`new_stats`).
+
+    Returns
+    -------
+    The new state. ``stats["converged"]`` says whether it converged; a warning says why not.
+    """
+    hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
+    stats = new_stats() if stats is None else stats
+    for key, val in new_stats().items():
+        stats.setdefault(key, val)
+    n = hi - lo
+    sp = problem.space
+    dmax = np.inf
+    stats["converged"] = False
+    for _ in range(max_iterations):
+        if robust:
+            problem.update_weights(x, lo, hi)
+        t0 = time.perf_counter()
+        B = problem.blocks(x, lo, hi, prior)
+        c0 = cost(B)
+        t1 = time.perf_counter()
+        g = graph(B, sp, lo, n)
+        t2 = time.perf_counter()
+        d, ds, promise = solve(g, n, sp, with_model=True)
+        t3 = time.perf_counter()
+        stats["build_s"] += t1 - t0
+        stats["graph_s"] += t2 - t1
+        stats["solve_s"] += t3 - t2
+        stats["iterations"] += 1
+        step = 1.0
+        decreased = False
+        for _ in range(8):
+            xn = problem.retract(x, step * d, None if ds is None else step * ds, lo)
+            c1 = cost(problem.blocks(xn, lo, hi, prior))
+            if c1 <= c0 * (1 + 1e-12):
+                decreased = True
+                break
+            step *= 0.5
+        stats["line_search_s"] += time.perf_counter() - t3
+        rel = np.max(np.abs(d / sp.scale[None, :])) if n else 0.0
+        if ds is not None and sp.P:
+            rel = max(rel, float(np.max(np.abs(ds / sp.static_scale))))
+        if not decreased:
+            stats["cost"] = c0
+            # converged if the linear model itself promises next to nothing (a flat, nonlinear
+            # direction such as a loosely known start can still ask for a long step)
+            if rel > 1.0 and promise > STALL_PROMISE * max(c0, 1.0):
+                stats["warnings"].append(f"iteration {stats['iterations']}: no decrease along the Gauss-Newton step, "
+                                         f"which promised {promise:.3g} of {c0:.6g}")
+                stats["converged"] = False
+            else:
+                stats["converged"] = True
+            break
+        x = xn
+        stats["cost"] = c1
+        dmax = step * rel
+        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0):
+            stats["converged"] = True
+            break
+    else:
+        stats["warnings"].append(f"not converged after {max_iterations} Gauss-Newton iterations (last step "
+                                 f"{dmax:.3g} state scales)")
+    return x
+
+
+class MarginalPrior:
+    """A linear Gaussian factor on one node (and the static variable), from the nodes before it.
+
+    ``| A_n (dx / scale) + A_s (ds / static_scale) - b |`` with ``(dx, ds) = problem.local(x, key,
+    x_lin)``: linear about the linearisation point of that node when it was made, evaluated at
+    the difference when the node moves later, in the way of GTSAM's ``LinearContainerFactor``.
+    """
+
+    def __init__(self, problem: Problem, key: int, A: NDArray, b: NDArray, x_lin: Any) -> None:
+        self.problem, self.key, self.b, self.x_lin = problem, key, b, x_lin
+        sp = problem.space
+        self.A_n = A[:, :sp.D] / sp.scale[None, :]
+        self.A_s = A[:, sp.D:] / sp.static_scale[None, :] if sp.P else None
+
+    def __call__(self, x: Any) -> tuple:
+        dn, dsv = self.problem.local(x, self.key, self.x_lin)
+        res = self.A_n @ dn - self.b
+        if self.A_s is None:
+            return ("prior", np.array([[self.key]]), [self.A_n[None]], res[None])
+        res = res + self.A_s @ dsv
+        return ("prior", np.array([[self.key, STATIC]]), [self.A_n[None], self.A_s[None]], res[None])
+
+
+def marginalise(problem: Problem, x: Any, lo: int, cut: int, prior: Any, blocks: list) -> MarginalPrior:
+    """Eliminate nodes ``[lo, cut)`` into a :class:`MarginalPrior` on node ``cut`` (and on the
+    static variable, when there is one).
+
+    ``blocks`` are the problem's blocks of nodes ``[lo, cut + 1)`` with the between factors of
+    ``[lo, cut)`` only: the factors that involve a node to be eliminated, and no others (the
+    measurements of node ``cut`` stay in the window).
+    """
+    import gtsam
+
+    n = cut + 1 - lo
+    g = graph(blocks, problem.space, lo, n)
+    order = gtsam.Ordering()
+    for k in range(cut - lo):
+        order.push_back(k)
+    _, rest = g.eliminatePartialSequential(order, gtsam.EliminateQR)
+    jf = gtsam.JacobianFactor(rest)
+    A, b = jf.jacobian()
+    keys = [int(q) for q in jf.keys()]
+    want = [cut - lo] + ([n] if problem.space.P else [])
+    if sorted(keys) != sorted(want):
+        raise SolverError(f"internal: the marginal after node {cut - 1} is on {keys}, not on {want}")
+    if keys != want:  # the static variable first: put the node's columns first
+        P = problem.space.P
+        A = np.hstack([A[:, P:], A[:, :P]])
+    return MarginalPrior(problem, cut, A, b, x)

@@ -1,0 +1,138 @@
+"""The shared solver (ins_fg.smoothing.solver) on linear chains with and without a static variable:
+the step and the marginal covariances equal the dense least-squares solution and the inverse of
+its information matrix; the marginal prior of a fixed-lag window reproduces the batch answer."""
+import numpy as np
+import pytest
+
+from ins_fg.smoothing import solver as sv
+
+
+class Chain:
+    """A random linear chain problem: x_{k+1} = F x_k + G theta + w, measurements of each node."""
+
+    def __init__(self, n, D, P, seed):
+        rng = np.random.default_rng(seed)
+        self.n_nodes, self.D, self.P = n, D, P
+        self.space = sv.Space(D, 10.0 ** rng.uniform(-4, 2, D), P, 10.0 ** rng.uniform(-6, 0, P))
+        s, ss = self.space.scale, self.space.static_scale
+        self.F = np.eye(D) + 0.1 * rng.normal(size=(n - 1, D, D))
+        self.G = 0.3 * rng.normal(size=(n - 1, D, P)) * s[None, :, None] / ss[None, None, :] if P else None
+        self.Wq = 1.0 / s  # process noise sigma = scale
+        self.H = rng.normal(size=(n, 2, D)) / s[None, None, :]
+        self.z = rng.normal(size=(n, 2))
+        self.has_meas = rng.random(n) < 0.7
+        self.sp0 = 3.0 * s
+        self.spt = 2.0 * ss
+
+    def blocks(self, x, lo, hi, prior):
+        xn, th = x
+        out = []
+        i = np.arange(lo, hi - 1)
+        if len(i):
+            D = self.D
+            W = np.diag(self.Wq)
+            pred = np.einsum("nij,nj->ni", self.F[i], xn[i])
+            if self.P:
+                pred += np.einsum("nij,j->ni", self.G[i], th)
+            b = (xn[i + 1] - pred) * self.Wq
+            Ai = -(W[None] @ self.F[i])
+            Aj = np.repeat(W[None], len(i), 0)
+            keys = np.stack([i, i + 1], 1)
+            As = [Ai, Aj]
+            if self.P:
+                keys = np.c_[keys, np.full(len(i), sv.STATIC)]
+                As.append(-(W[None] @ self.G[i]))
+            out.append(("between", keys, As, b))
+            del D
+        if lo == 0:
+            out.append(("prior", np.array([[0]]), [np.diag(1 / self.sp0)[None]], (xn[0] / self.sp0)[None]))
+        elif prior is not None:
+            out.append(prior(x))
+        if self.P:
+            out.append(("prior", np.array([[sv.STATIC]]), [np.diag(1 / self.spt)[None]], (th / self.spt)[None]))
+        k = np.arange(lo, hi)[self.has_meas[lo:hi]]
+        if len(k):
+            res = np.einsum("nij,nj->ni", self.H[k], xn[k]) - self.z[k]
+            out.append(("meas", k[:, None], [self.H[k]], res))
+        return out
+
+    def retract(self, x, d, ds, lo):
+        xn = x[0].copy()
+        xn[lo:lo + len(d)] += d
+        return (xn, x[1] + ds if ds is not None else x[1])
+
+    def update_weights(self, x, lo, hi):
+        pass
+
+    def local(self, x, k, x_lin):
+        return x[0][k] - x_lin[0][k], (x[1] - x_lin[1]) if self.P else None
+
+    def dense(self):
+        """The whole problem as one dense least-squares system in [x_0 .. x_n-1, theta]."""
+        x0 = (np.zeros((self.n_nodes, self.D)), np.zeros(self.P))
+        nv = self.n_nodes * self.D + self.P
+        rows, rhs = [], []
+        for kind, keys, As, b in self.blocks(x0, 0, self.n_nodes, None):
+            for r in range(len(keys)):
+                A = np.zeros((b.shape[1], nv))
+                for kk, Ak in zip(keys[r], As):
+                    c = self.n_nodes * self.D if kk == sv.STATIC else kk * self.D
+                    A[:, c:c + Ak.shape[2]] += Ak[r]
+                rows.append(A)
+                rhs.append(-b[r])
+        A, y = np.vstack(rows), np.concatenate(rhs)
+        sol = np.linalg.lstsq(A, y, rcond=None)[0]
+        return sol, np.linalg.inv(A.T @ A)
+
+
+@pytest.mark.parametrize("P", [0, 3])
+def test_chain_solution_and_covariances_equal_dense_least_squares(P):
+    pb = Chain(40, 5, P, seed=1 + P)
+    x0 = (np.zeros((40, 5)), np.zeros(P))
+    st = sv.new_stats()
+    x = sv.gauss_newton(pb, x0, stats=st)
+    assert st["converged"] and st["iterations"] <= 2
+    sol, cov = pb.dense()
+    D = 5
+    np.testing.assert_allclose(x[0].ravel(), sol[:40 * D], rtol=1e-8, atol=1e-10 * np.abs(sol).max())
+    m = sv.marginals(pb, x)
+    for k in (0, 17, 39):
+        ref = cov[k * D:(k + 1) * D, k * D:(k + 1) * D]
+        np.testing.assert_allclose(m.nodes[k], ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+    if P:
+        np.testing.assert_allclose(x[1], sol[40 * D:], rtol=1e-8)
+        np.testing.assert_allclose(m.static, cov[40 * D:, 40 * D:], rtol=1e-7)
+        np.testing.assert_allclose(m.cross[17], cov[17 * D:18 * D, 40 * D:], rtol=1e-6,
+                                   atol=1e-9 * np.abs(cov[17 * D:18 * D, 40 * D:]).max())
+
+
+@pytest.mark.parametrize("P", [0, 2])
+def test_marginal_prior_carries_the_past(P):
+    """Eliminating the first nodes into a marginal prior and solving the rest gives the batch
+    solution of the rest (a linear problem: exact)."""
+    pb = Chain(30, 4, P, seed=7)
+    x0 = (np.zeros((30, 4)), np.zeros(P))
+    xb = sv.gauss_newton(pb, x0)
+    cut = 12
+    # the factors that involve nodes [0, cut): their measurements and the between factors up to cut
+    full = pb.blocks(x0, 0, cut + 1, None)
+    blocks = []
+    for kind, keys, As, b in full:
+        if kind == "meas":
+            m = keys[:, 0] < cut
+            blocks.append((kind, keys[m], [A[m] for A in As], b[m]))
+        else:
+            blocks.append((kind, keys, As, b))
+    prior = sv.marginalise(pb, x0, 0, cut, None, blocks)
+    # the static prior is already in the marginal: drop it from the window's blocks
+    class Rest(Chain):
+        pass
+    pb.blocks_orig = pb.blocks
+
+    def blocks_rest(x, lo, hi, pr):
+        return [b for b in pb.blocks_orig(x, lo, hi, pr) if not (b[0] == "prior" and b[1][0, 0] == sv.STATIC)]
+    pb.blocks = blocks_rest
+    xr = sv.gauss_newton(pb, x0, lo=cut, hi=30, prior=prior)
+    np.testing.assert_allclose(xr[0][cut:], xb[0][cut:], rtol=1e-7, atol=1e-9 * np.abs(xb[0]).max())
+    if P:
+        np.testing.assert_allclose(xr[1], xb[1], rtol=1e-7)
