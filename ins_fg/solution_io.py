@@ -43,6 +43,10 @@ def write_solution(sol, path) -> None:
         cov = np.zeros((len(t_ns), 3, 3))
         cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = s[:, 1] ** 2, s[:, 0] ** 2, s[:, 2] ** 2
         w.write_fixes("/solution/fix", t_ns, lat, lon, h, cov, "solution")
+        if getattr(sol, "ins_errors", None) is not None:
+            from .smoothing.ins_output import ins_error_records
+
+            w.write_json("/solution/ins_errors", "ins_fg.InsErrors", t_ns, ins_error_records(sol))
         w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js)})
 
 
