@@ -31,6 +31,7 @@ import json
 import time
 import tomllib
 from dataclasses import asdict, dataclass, fields
+from dataclasses import replace as dataclasses_replace
 from typing import Any
 
 import numpy as np
@@ -77,6 +78,10 @@ class InsOutputOptions:
     damping : "auto" (the scenario's ``reset.damping``, else none), "none" or "on".
     damping_ratio, damping_k2 : the damped Schuler loop's zeta and K2 (with ``damping = "on"``).
     height_tau_s : the INS's height-aiding time constant, s (None: scenario, else 100).
+    height_ref_noise_m_rts : white-noise density of the INS's height reference (sea level: waves,
+        tide, squat), m sqrt(s) (default 0.3). A reference taken as nearly exact makes the vertical
+        channel's transitions so stiff that the backward covariance recursion loses precision
+        (5e-5 of the prior at 1 mm sqrt(s) over 24 h of 300 s nodes, 2e-9 at 0.3).
     gyro_* / accel_* / mass_unbalance_* : the drift model's priors (None: scenario, else nav grade):
         constant drift 1-sigma (deg/h), Markov sigma (deg/h) and tau (h), rate random walk
         ((deg/h)/sqrt(h)), harmonic amplitude (deg/h) and period (h), angle random walk
@@ -94,6 +99,10 @@ class InsOutputOptions:
         prediction by more than this is a reset, m.
     segment_test_probability : a segment between fixes whose chi-square exceeds this quantile is
         reported (a missing or mistimed reset, a wrong drift model).
+    adapt : when the assumed drift model fails the fit (poor fit, or more than 10 % of the segments
+        between fixes fail), solve again with an added gyro Markov drift (correlation time twice
+        the median fix interval; sigma 1, 3 and 10 times the constant drift's) until the fit
+        passes. The summary keeps the assumed model's fit (``fit_assumed_model``) and says so.
     """
 
     ins_type: str | None = None
@@ -104,6 +113,7 @@ class InsOutputOptions:
     damping_ratio: float = 0.5
     damping_k2: float = 0.0
     height_tau_s: float | None = None
+    height_ref_noise_m_rts: float = 0.3
     gyro_bias_sigma_degph: float | None = None
     gyro_markov_sigma_degph: float | None = None
     gyro_markov_tau_h: float | None = None
@@ -126,6 +136,7 @@ class InsOutputOptions:
     aid_correlation_s: float = 1.0
     reset_detect_m: float = 10.0
     segment_test_probability: float = 0.999
+    adapt: bool = True
 
     def __post_init__(self) -> None:
         if self.ins_type is not None and self.ins_type not in NAV_TYPES:
@@ -299,7 +310,8 @@ def _drift_model(o: InsOutputOptions, damping: tuple[float, float] | None, curre
         accel_bias_sigma_mps2=o.accel_bias_sigma_ug * MICRO_G, accel_markov_sigma_mps2=o.accel_markov_sigma_ug * MICRO_G,
         accel_markov_tau_s=o.accel_markov_tau_h * HOUR, accel_white_rts=o.vrw_ug_rthz * MICRO_G,
         current=current, damping_log=damping_log, current_sigma_mps=o.current_sigma_mps,
-        current_rw_rts=o.current_rw_mps_rth / 60.0, damping=damping, height_tau_s=o.height_tau_s)
+        current_rw_rts=o.current_rw_mps_rth / 60.0, damping=damping, height_tau_s=o.height_tau_s,
+        href_white_m_rts=o.height_ref_noise_m_rts)
 
 
 def _node_mean(node: NDArray, n_nodes: int, vals: NDArray) -> tuple[NDArray, NDArray]:
@@ -430,7 +442,8 @@ class InsOutputProblem:
         diag = np.diagonal(cov, axis1=1, axis2=2)
         finite = np.isfinite(fx["lat_deg"]) & np.isfinite(fx["lon_deg"]) & np.isfinite(cov[:, :2, :2]).all(axis=(1, 2))
         pos = finite & (diag[:, :2] > 0).all(axis=1)
-        inside = (fix_t >= t[0] - 1.0) & (fix_t <= t[-1] + 1.0)
+        half = 0.5 * self.opts.node_interval_s
+        inside = (fix_t >= t[0] - half) & (fix_t <= t[-1] + half)
         keep = pos & inside
         for i in np.nonzero(~keep)[0]:
             reason = ("non-finite position or covariance" if not finite[i] else
@@ -949,7 +962,41 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
     stats["build_problem_s"] = time.perf_counter() - t_a
     stats["transitions_s"] = pb.transition_s
     x, marg, used = solve(pb, cfg, stats)
-    return make_solution(pb, x, marg, used, stats, wall0)
+    fit0 = fit_status(pb, x, used)
+    adapted = None
+    if pb.opts.adapt and _misfit(fit0["fit"]) and len(pb.fixes["node"]) >= 3:
+        ft = pb.fixes["t_s"]
+        tau_h = max(2.0 * float(np.median(np.diff(ft))) / HOUR, 0.25)
+        base = pb.opts.gyro_bias_sigma_degph
+        for fac in (1.0, 3.0, 10.0):
+            sig = max(pb.opts.gyro_markov_sigma_degph, fac * base)
+            o2 = dataclasses_replace(pb.opts, gyro_markov_sigma_degph=sig, gyro_markov_tau_h=tau_h)
+            pb2 = InsOutputProblem(log, cfg, o2)
+            st2 = sv.new_stats()
+            x2, m2, u2 = solve(pb2, cfg, st2)
+            f2 = fit_status(pb2, x2, u2)
+            pb, x, marg, used, adapted = pb2, x2, m2, u2, {"gyro_markov_sigma_degph": sig, "gyro_markov_tau_h": tau_h}
+            for k in ("iterations", "build_s", "graph_s", "solve_s", "marginals_s"):
+                stats[k] = stats.get(k, 0.0) + st2.get(k, 0.0)
+            stats["converged"] = st2["converged"]
+            if not _misfit(f2["fit"]):
+                break
+    sol = make_solution(pb, x, marg, used, stats, wall0)
+    if adapted is not None:
+        s = sol.summary
+        s["fit_assumed_model"] = fit0["fit"]
+        s["adapted_drift_model"] = adapted
+        s["warnings"].insert(0, f"the assumed drift model does not fit this log (chi-square per dof "
+                             f"{fit0['fit']['cost_per_dof']:.2f}, {fit0['fit']['segments']['failed']} of "
+                             f"{fit0['fit']['segments']['n']} segments between fixes fail): solved again with an added "
+                             f"gyro Markov drift of {adapted['gyro_markov_sigma_degph']:.3g} deg/h, "
+                             f"{adapted['gyro_markov_tau_h']:.3g} h (summary.adapted_drift_model)")
+    return sol
+
+
+def _misfit(fit: dict) -> bool:
+    seg = fit["segments"]
+    return (not fit["ok"]) or (seg["n"] > 0 and seg["failed"] > 0.1 * seg["n"])
 
 
 def _euler_jacobian(C_nb: NDArray) -> NDArray:
