@@ -116,6 +116,22 @@ SCHEMAS: dict[str, Schema] = {
          "current_sigma_ned_mps": vec(2, "1-sigma of the water current, m/s"),
          "log_scale_ppm": num("log scale-factor error, ppm"),
          "log_scale_sigma_ppm": num("1-sigma of the log scale-factor error, ppm")}),
+    "ins_fg.InsErrors": record(
+        "ins_fg.InsErrors", "Estimated errors and drifts of an INS (its output minus the truth) at each node of an "
+        "INS-output smoothing; see docs/ins_output_smoothing.md.",
+        {"t_s": T_S,
+         "dr_ned_m": vec(3, "position error, NED, m (down: minus the height error)"),
+         "dr_sigma_ned_m": vec(3, "1-sigma of the position error, m"),
+         "dv_ned_mps": vec(3, "velocity error, NED, m/s"),
+         "dv_sigma_ned_mps": vec(3, "1-sigma of the velocity error, m/s"),
+         "phi_ned_arcsec": vec(3, "vertical (north, east) and azimuth (down) errors of the indicated level frame, arcsec"),
+         "phi_sigma_ned_arcsec": vec(3, "1-sigma of phi, arcsec"),
+         "heading_error_deg": num("heading error (INS minus true), deg"),
+         "heading_error_sigma_deg": num("1-sigma of the heading error, deg"),
+         "gyro_drift_degph": vec(3, "gyro drift in gyro-platform axes (constant, harmonic, Markov, random walk), deg/h"),
+         "gyro_drift_sigma_degph": vec(3, "1-sigma of the gyro drift, deg/h"),
+         "accel_bias_ug": vec(3, "accelerometer bias in accelerometer-platform axes, micro-g"),
+         "accel_bias_sigma_ug": vec(3, "1-sigma of the accelerometer bias, micro-g")}),
     "ins_fg.InsState": record(
         "ins_fg.InsState", "Internal state of a simulated platform INS (truth); see docs/log_format.md.",
         {"t_s": T_S,

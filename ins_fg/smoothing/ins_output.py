@@ -270,32 +270,83 @@ def _nav_arrays(log: VoyageLog) -> dict:
             "C_eb": C_en @ C_nb, "rpy": rpy, "dropped": dropped}
 
 
-def _resets(log: VoyageLog, nav: dict, opts: InsOutputOptions, warnings: list) -> tuple[NDArray, NDArray, NDArray, str]:
-    """Reset times (s), position and velocity corrections (NED at the INS, m and m/s), and where
-    they came from."""
-    recs = log.json_topics.get("/ins/reset")
-    if recs is not None and "/ins/reset" in log.json_topics:
-        acc = [r for r in recs if r.get("accepted", True)]
-        t = np.array([r["t_s"] for r in acc], float)
-        dp = np.array([r["dpos_ned_m"] for r in acc], float).reshape(-1, 3)
-        dv = np.array([r.get("dvel_ned_mps", [0.0, 0.0, 0.0]) for r in acc], float).reshape(-1, 3)
-        return t, dp, dv, "/ins/reset"
+TURN_RATE_MAX_RADPS = 0.02
+"""The largest turn rate the jump detector allows for: the trapezoidal prediction of a position step
+errs by ``v w^2 dt^3 / 12`` in a turn."""
+
+
+def _jumps(nav: dict, thr_m: float) -> tuple[NDArray, NDArray]:
+    """Jumps of the output position beyond its velocity's trapezoidal prediction: times (s, of the
+    sample after the jump) and the jumps (n, 3), NED at the INS position, horizontal only."""
     t = nav["t"]
     dt = np.diff(t)
     pred = 0.5 * (nav["v_e"][1:] + nav["v_e"][:-1]) * dt[:, None]
     jump_e = np.diff(nav["r"], axis=0) - pred
-    C_ne = np.swapaxes(nav["C_en"][1:], -1, -2)
-    jump_n = np.einsum("nij,nj->ni", C_ne, jump_e)
-    jump_n[:, 2] = -(nav["h"][1:] - nav["h"][:-1] - (-0.5 * (nav["v_n"][1:, 2] + nav["v_n"][:-1, 2]) * dt))
-    big = np.nonzero(np.hypot(jump_n[:, 0], jump_n[:, 1]) > opts.reset_detect_m)[0]
-    med = float(np.median(dt))
-    warnings.append(f"the log has no /ins/reset topic: {len(big)} resets detected as jumps of the /ins/nav position "
-                    f"of more than {opts.reset_detect_m:g} m beyond its velocity's prediction (velocity jumps are not "
-                    f"detected)" + (f"; the output interval {med:g} s is coarse, so turns can look like jumps"
-                                    if med > 10.0 else ""))
-    jn = jump_n[big].copy()
-    jn[:, 2] = 0.0
-    return t[big + 1], jn, np.zeros_like(jn), "detected"
+    jump_n = np.einsum("nji,nj->ni", nav["C_en"][1:], jump_e)
+    jump_n[:, 2] = 0.0
+    speed = np.linalg.norm(nav["v_n"][1:, :2], axis=1)
+    lim = thr_m + speed * TURN_RATE_MAX_RADPS**2 * dt**3 / 12.0
+    big = np.nonzero(np.hypot(jump_n[:, 0], jump_n[:, 1]) > lim)[0]
+    return t[big + 1], jump_n[big]
+
+
+def _resets(log: VoyageLog, nav: dict, opts: InsOutputOptions, warnings: list) -> tuple[NDArray, NDArray, NDArray, str]:
+    """Reset times (s), position and velocity corrections (NED at the INS, m and m/s), and where
+    they came from.
+
+    The output's own jumps are checked against the logged resets: a logged reset with a large
+    correction and no jump is looked for as a mistimed one (a jump of the same size elsewhere) and
+    otherwise reported; a jump with no logged reset is added as a reset and reported, by time."""
+    thr = opts.reset_detect_m
+    tj, jn = _jumps(nav, thr)
+    med = float(np.median(np.diff(nav["t"])))
+    recs = log.json_topics.get("/ins/reset")
+    if recs is None or "/ins/reset" not in log.json_topics:
+        warnings.append(f"the log has no /ins/reset topic: {len(tj)} resets detected as jumps of the /ins/nav "
+                        f"position of more than {thr:g} m beyond its velocity's prediction (velocity jumps are not "
+                        f"detected)")
+        return tj, jn, np.zeros_like(jn), "detected"
+    acc = [r for r in recs if r.get("accepted", True)]
+    t = np.array([r["t_s"] for r in acc], float)
+    dp = np.array([r["dpos_ned_m"] for r in acc], float).reshape(-1, 3)
+    dv = np.array([r.get("dvel_ned_mps", [0.0, 0.0, 0.0]) for r in acc], float).reshape(-1, 3)
+    used_j = np.zeros(len(tj), bool)
+    source = "/ins/reset"
+    notes = []
+    for i in range(len(t)):
+        size = float(np.hypot(dp[i, 0], dp[i, 1]))
+        near = np.nonzero(~used_j & (np.abs(tj - t[i]) <= 1.5 * med + 1e-6))[0]
+        if len(near):
+            used_j[near[np.argmin(np.abs(tj[near] - t[i]))]] = True
+            continue
+        if size <= 2.0 * thr:
+            continue
+        same = np.nonzero(~used_j & (np.linalg.norm(jn[:, :2] - dp[i, :2], axis=1) <= 0.2 * size + thr))[0]
+        if len(same):
+            j = same[np.argmin(np.abs(tj[same] - t[i]))]
+            used_j[j] = True
+            notes.append(f"the reset logged at {t[i] / HOUR:.2f} h ({size:.0f} m) shows in /ins/nav at "
+                         f"{tj[j] / HOUR:.2f} h: mistimed in the log, applied at {tj[j] / HOUR:.2f} h")
+            t[i] = tj[j]
+            source = "/ins/reset, corrected"
+        else:
+            notes.append(f"the reset logged at {t[i] / HOUR:.2f} h ({size:.0f} m) shows no jump in /ins/nav: applied "
+                         f"as logged")
+    extra = np.nonzero(~used_j)[0]
+    for j in extra[:10]:
+        notes.append(f"/ins/nav jumps by {np.hypot(jn[j, 0], jn[j, 1]):.0f} m at {tj[j] / HOUR:.2f} h with no reset "
+                     f"logged: treated as a reset of that size")
+    if len(extra) > 10:
+        notes.append(f"... and {len(extra) - 10} more unlogged jumps")
+    if len(extra):
+        source = "/ins/reset, corrected"
+        t = np.r_[t, tj[extra]]
+        dp = np.vstack([dp, jn[extra]])
+        dv = np.vstack([dv, np.zeros((len(extra), 3))])
+        o = np.argsort(t, kind="stable")
+        t, dp, dv = t[o], dp[o], dv[o]
+    warnings.extend(notes)
+    return t, dp, dv, source
 
 
 def _drift_model(o: InsOutputOptions, damping: tuple[float, float] | None, current: str, damping_log: str
