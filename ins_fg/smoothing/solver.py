@@ -452,3 +452,63 @@ def marginalise(problem: Problem, x: Any, lo: int, cut: int, prior: Any, blocks:
         P = problem.space.P
         A = np.hstack([A[:, P:], A[:, :P]])
     return MarginalPrior(problem, cut, A, b, x)
+
+
+def linear_custom_graph(problem: Problem, x0: Any):
+    """The problem's factors, linearised at ``x0``, as ``gtsam.CustomFactor`` objects over the steps
+    from ``x0`` (node ``k`` is key ``k`` with a ``D`` vector, the static variable key ``n``): the same
+    rows that :func:`graph` stacks, one factor per node interval and one per prior, for GTSAM's own
+    nonlinear optimisers (``benchmarks/bench_ins_output.py`` times
+    ``gtsam.LevenbergMarquardtOptimizer`` on it). For a linear problem this is the problem itself.
+
+    Returns
+    -------
+    graph : gtsam.NonlinearFactorGraph
+    values : gtsam.Values, zero steps
+    to_steps : callable(Values) -> (d_nodes (n, D), d_static (P,) or None), natural units
+    """
+    import gtsam
+
+    n = problem.n_nodes  # type: ignore[attr-defined]
+    sp = problem.space
+    g = graph(problem.blocks(x0, 0, n, None), sp, 0, n)
+    out = gtsam.NonlinearFactorGraph()
+
+    def make(keys, As, b):
+        keys = list(keys)
+        As = [np.array(A) for A in As]
+        b = np.array(b)
+
+        def error(this, values, H):
+            r = -b.copy()
+            for q, A in zip(keys, As):
+                r += A @ values.atVector(q)
+            if H is not None:
+                for i, A in enumerate(As):
+                    H[i] = A
+            return r
+
+        return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(b)), keys, error)
+
+    for i in range(g.size()):
+        f = g.at(i)
+        keys = [int(q) for q in f.keys()]
+        A, b = f.jacobian()
+        blocks, col = [], 0
+        for q in keys:
+            dim = sp.P if (sp.P and q == n) else sp.D
+            blocks.append(A[:, col:col + dim])
+            col += dim
+        out.add(make(keys, blocks, b))
+    values = gtsam.Values()
+    for k in range(n):
+        values.insert(k, np.zeros(sp.D))
+    if sp.P:
+        values.insert(n, np.zeros(sp.P))
+
+    def to_steps(result):
+        d = np.stack([result.atVector(k) for k in range(n)]) * sp.scale[None, :]
+        ds = result.atVector(n) * sp.static_scale if sp.P else None
+        return d, ds
+
+    return out, values, to_steps

@@ -1,0 +1,165 @@
+"""INS-output smoothing benchmarks (issue 9): accuracy of every INS type on a 72 h voyage, speed
+and memory at 3 and 30 days with 60 s nodes, and the shared solver against GTSAM's own
+Levenberg-Marquardt on the same 10,000-node graph of Python custom factors.
+
+Run: ``.venv/bin/python benchmarks/bench_ins_output.py [--quick] [--repeat N] [--days30 PATH]``.
+Prints one line per figure; speed figures are medians of ``--repeat`` runs in this process.
+The 30-day log is simulated on first use (about 5 min) and kept at ``--days30``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from ins_fg import frames  # noqa: E402
+from ins_fg.io.mcap_log import read_log  # noqa: E402
+from ins_fg.scenario import from_dict  # noqa: E402
+from ins_fg.simulate import simulate  # noqa: E402
+from ins_fg.smoother import SmootherConfig  # noqa: E402
+from ins_fg.smoothing import solver as sv  # noqa: E402
+from ins_fg.smoothing.ins_output import InsOutputOptions, InsOutputProblem, smooth_ins_output  # noqa: E402
+from ins_fg.units import DEG  # noqa: E402
+
+ROUTE = [[45.0, -30.0], [46.0, -20.0], [44.0, -10.0], [45.0, 0.0], [40.0, 10.0]]
+
+
+def scenario(ins_type: str, hours: float, nav_rate_hz: float, seed: int = 1):
+    g = {"bias_sigma_degph": 0.007, "markov_sigma_degph": 0.004, "markov_tau_h": 6.0}
+    if ins_type != "strapdown":
+        g["model"] = "floated"
+    sc = from_dict({"voyage": {"duration_h": hours, "route": ROUTE, "speed_kn": 15.0},
+                    "ins": {"type": ins_type, "rate_hz": 1.0 if ins_type != "strapdown" else 10.0,
+                            "nav_rate_hz": nav_rate_hz},
+                    "gyro": g, "accel": {"bias_sigma_ug": 30.0},
+                    "init": {"pos_error_ned_m": [30.0, -20.0, 0.0], "vel_error_ned_mps": [0.02, -0.01, 0.0],
+                             "att_error_deg": [0.002, -0.002, 0.05]},
+                    "fixes": {"enabled": True, "interval_h": 4.0, "sigma_m": 30.0},
+                    "reset": {"at_fixes": True, "kind": "position", "gate_m": 1e6}})
+    return dataclasses.replace(sc, seed=seed)
+
+
+def horizontal_rms(log, t_s, r_e_m) -> float:
+    tru = log.nav["/truth/nav"]
+    r_t = frames.ecef_from_lla(np.interp(t_s, tru.t_s, tru.lat_deg) * DEG, np.interp(t_s, tru.t_s, tru.lon_deg) * DEG,
+                               np.interp(t_s, tru.t_s, tru.height_m))
+    e = frames.error_ned_m(r_e_m, r_t)
+    return float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
+
+
+def ins_at(log, t_s):
+    ins = log.nav["/ins/nav"]
+    return frames.ecef_from_lla(np.interp(t_s, ins.t_s, ins.lat_deg) * DEG, np.interp(t_s, ins.t_s, ins.lon_deg) * DEG,
+                                np.interp(t_s, ins.t_s, ins.height_m))
+
+
+def accuracy(tmp: Path, hours: float) -> None:
+    print(f"# accuracy: {hours:g} h, drift 0.007 deg/h constant + 0.004 deg/h Markov (6 h), 30 m fixes every 4 h, "
+          f"position resets at the fixes")
+    for typ in ("semi_analytic", "geometric", "analytic", "strapdown"):
+        p = tmp / f"acc_{typ}_{hours:g}.mcap"
+        if not p.exists():
+            simulate(scenario(typ, hours, 0.1), p)
+        log = read_log(p, with_imu=False)
+        sol = smooth_ins_output(log, SmootherConfig())
+        rs, ri = horizontal_rms(log, sol.t_s, sol.r_e_m), horizontal_rms(log, sol.t_s, ins_at(log, sol.t_s))
+        within = []
+        for name, v in sol.summary["parameters"].items():
+            if v["truth"] is not None and v["sigma"] < 0.7 * v["prior_sigma"]:
+                within.append(abs(v["estimate"] - v["truth"]) / v["sigma"])
+        print(f"{typ:14s} smoothed RMS {rs:8.1f} m   reset INS RMS {ri:8.1f} m   ratio {rs / ri:.3f}   "
+              f"observed drifts |est - truth| / sigma max {max(within) if within else float('nan'):.2f} "
+              f"({len(within)} params)   fit ok {sol.summary['fit']['ok']}   {sol.summary['runtime_s']:.2f} s")
+
+
+def speed(path3: Path, path30: Path, repeat: int) -> None:
+    print("# speed: semi-analytic, 1 Hz INS output, 60 s nodes (the log read is timed apart: issue 13)")
+    res = {}
+    for label, p in (("3 d", path3), ("30 d", path30)):
+        if not p.exists():
+            t0 = time.perf_counter()
+            simulate(scenario("semi_analytic", 24.0 * (3 if label == "3 d" else 30), 1.0), p)
+            print(f"(simulated {label} in {time.perf_counter() - t0:.0f} s)")
+        t0 = time.perf_counter()
+        log = read_log(p, with_imu=False, topics=["/ins/nav", "/fix", "/ins/reset", "/log", "/heading", "/truth/nav"])
+        read_s = time.perf_counter() - t0
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            sol = smooth_ins_output(log, SmootherConfig())
+            ts.append(time.perf_counter() - t0)
+        res[label] = float(np.median(ts))
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        print(f"{label:5s} nodes {sol.summary['nodes']:6d}  smooth median {res[label]:6.2f} s (of {repeat})  "
+              f"read {read_s:6.1f} s  peak RSS so far {rss:7.0f} MB  split {sol.summary['time_s']}  "
+              f"RMS {horizontal_rms(log, sol.t_s, sol.r_e_m):.0f} m")
+        del log, sol
+    print(f"30 d / 3 d time ratio {res['30 d'] / res['3 d']:.2f} (target <= 11)")
+
+
+def lm_versus_solver(path: Path, nodes: int) -> None:
+    import gtsam
+
+    print(f"# GTSAM Levenberg-Marquardt on Python CustomFactors against the shared solver, same {nodes}-node graph")
+    log = read_log(path, with_imu=False, topics=["/ins/nav", "/fix", "/ins/reset"])
+    nav = log.nav["/ins/nav"]
+    keep = nav.t_s <= nav.t_s[0] + 60.0 * (nodes - 1) + 1e-6
+    log.nav["/ins/nav"] = dataclasses.replace(nav, t_s=nav.t_s[keep], lat_deg=nav.lat_deg[keep],
+                                              lon_deg=nav.lon_deg[keep], height_m=nav.height_m[keep],
+                                              vel_ned_mps=nav.vel_ned_mps[keep], rpy_deg=nav.rpy_deg[keep], extra={})
+    cfg = SmootherConfig(robust="none")
+    pb = InsOutputProblem(log, cfg, InsOutputOptions())
+    x0 = pb.zero_state()
+    t0 = time.perf_counter()
+    st = sv.new_stats()
+    x = sv.gauss_newton(pb, x0, max_iterations=5, stats=st)
+    ours = time.perf_counter() - t0
+    c_ours = sv.cost(pb.blocks(x, 0, pb.n_nodes, None))
+    g, vals, to_steps = sv.linear_custom_graph(pb, x0)
+    for solver_type in ("MULTIFRONTAL_CHOLESKY", "MULTIFRONTAL_QR"):
+        t0 = time.perf_counter()
+        params = gtsam.LevenbergMarquardtParams()
+        params.setLinearSolverType(solver_type)
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, vals, params)
+            res = opt.optimize()
+            lm = time.perf_counter() - t0
+            d, ds = to_steps(res)
+            c_lm = sv.cost(pb.blocks(pb.retract(x0, d, ds, 0), 0, pb.n_nodes, None))
+            note = f"{opt.iterations()} iterations, cost {c_lm:.6g}"
+        except RuntimeError as e:
+            lm = time.perf_counter() - t0
+            note = f"failed: {str(e).strip().splitlines()[0]}"
+        print(f"nodes {pb.n_nodes}, factors {g.size()}: shared solver {ours:.3f} s ({st['iterations']} iterations, "
+              f"cost {c_ours:.6g}); GTSAM LM ({solver_type}) on CustomFactors {lm:.3f} s ({note}); "
+              f"LM / ours = {lm / ours:.1f}x (goal >= 50)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="24 h accuracy, no 30-day run")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--tmp", default="/tmp/bench_ins_output")
+    ap.add_argument("--days30", default=None, help="path of the 30-day log (simulated if missing)")
+    a = ap.parse_args()
+    tmp = Path(a.tmp)
+    tmp.mkdir(parents=True, exist_ok=True)
+    accuracy(tmp, 24.0 if a.quick else 72.0)
+    p3 = tmp / "sa_3d.mcap"
+    if not a.quick:
+        speed(p3, Path(a.days30) if a.days30 else tmp / "sa_30d.mcap", a.repeat)
+    elif not p3.exists():
+        simulate(scenario("semi_analytic", 72.0, 1.0), p3)
+    lm_versus_solver(p3 if a.quick else (Path(a.days30) if a.days30 else tmp / "sa_30d.mcap"), 2000 if a.quick else 10000)
+
+
+if __name__ == "__main__":
+    main()
