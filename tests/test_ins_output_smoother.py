@@ -306,3 +306,26 @@ def test_solution_file_holds_ins_errors(logs, tmp_path):
                             "heading_error_deg", "accel_bias_ug"}
     np.testing.assert_allclose(recs[-1]["gyro_drift_degph"], sol.gyro_bias_degph[-1], rtol=1e-12)
     assert "pos_sigma_ned_m" in back.nav["/solution/nav"].extra
+
+
+def test_floated_gyro_g_sensitive_drift_is_in_the_model(tmp_path):
+    """Floated gyros with mass unbalance and a harmonic drift on a geometric INS: the drift model
+    carries them as static parameters (from the scenario's grade), the fit is good, every estimate
+    lies within 3 sigma of the truth, and the smoothed error stays far below the reset INS's."""
+    sc = voyage("geometric", hours=24.0, gyro={"mass_unbalance_degph_per_g": [0.004, 0.0, -0.003, 0.0, 0.002, 0.0],
+                                              "harmonic_amp_degph": [0.003, 0.002, 0.0], "harmonic_period_h": 10.0})
+    p = tmp_path / "mu.mcap"
+    simulate(sc, p)
+    log = read_log(p, with_imu=False)
+    sol = smooth_ins_output(log, SmootherConfig())
+    s = sol.summary
+    names = set(s["parameters"])
+    assert {"mu_x_input_degph_per_g", "gyro_harm_x_cos_degph"} <= names
+    assert s["fit"]["ok"] and s["converged"]
+    for name, v in s["parameters"].items():
+        assert np.isfinite(v["estimate"]) and np.isfinite(v["sigma"]) and v["sigma"] <= v["prior_sigma"] * (1 + 1e-9)
+        if v["truth"] is not None:
+            assert abs(v["estimate"] - v["truth"]) <= 3.0 * v["sigma"], (name, v)
+    e_s = horizontal_errors(log, sol.t_s, sol.r_e_m)
+    e_i = horizontal_errors(log, sol.t_s, ins_at(log, sol.t_s))
+    assert np.sqrt(np.mean(np.sum(e_s[:, :2] ** 2, 1))) <= 0.25 * np.sqrt(np.mean(np.sum(e_i[:, :2] ** 2, 1)))
