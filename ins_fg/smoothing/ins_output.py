@@ -384,6 +384,9 @@ class InsOutputProblem:
     Every factor is linear: each kind is kept as ``r0 + A_node x_node (+ A_static theta)``.
     """
 
+    linear = True
+    """Every residual is affine in the state: the solver solves once (and reweights)."""
+
     def __init__(self, log: VoyageLog, cfg: Any, opts: InsOutputOptions) -> None:
         self.cfg = cfg
         self.log = log

@@ -350,6 +350,8 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         stats.setdefault(key, val)
     n = hi - lo
     sp = problem.space
+    if getattr(problem, "linear", False):
+        return _linear(problem, x, lo, hi, prior, robust, max_iterations, stats)
     dmax = np.inf
     stats["converged"] = False
     for _ in range(max_iterations):
@@ -400,6 +402,45 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
     else:
         stats["warnings"].append(f"not converged after {max_iterations} Gauss-Newton iterations (last step "
                                  f"{dmax:.3g} state scales)")
+    return x
+
+
+def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool, max_iterations: int,
+            stats: dict) -> Any:
+    """A problem whose residuals are affine in the state (``problem.linear``): one exact solve, no
+    line search; under a robust kernel, iteratively reweighted solves until the step is below
+    :data:`STEP_TOL` state scales."""
+    n = hi - lo
+    sp = problem.space
+    stats["converged"] = False
+    rel = np.inf
+    for _ in range(max_iterations if robust else 1):
+        if robust:
+            problem.update_weights(x, lo, hi)
+        t0 = time.perf_counter()
+        B = problem.blocks(x, lo, hi, prior)
+        t1 = time.perf_counter()
+        g = graph(B, sp, lo, n)
+        t2 = time.perf_counter()
+        d, ds = solve(g, n, sp)
+        t3 = time.perf_counter()
+        stats["build_s"] += t1 - t0
+        stats["graph_s"] += t2 - t1
+        stats["solve_s"] += t3 - t2
+        stats["iterations"] += 1
+        x = problem.retract(x, d, ds, lo)
+        rel = float(np.max(np.abs(d / sp.scale[None, :]))) if n else 0.0
+        if ds is not None and sp.P:
+            rel = max(rel, float(np.max(np.abs(ds / sp.static_scale))))
+        if not robust or rel < STEP_TOL:
+            stats["converged"] = True
+            break
+    else:
+        stats["warnings"].append(f"the reweighting did not settle in {max_iterations} solves (last step {rel:.3g} "
+                                 f"state scales)")
+    t0 = time.perf_counter()
+    stats["cost"] = cost(problem.blocks(x, lo, hi, prior))
+    stats["build_s"] += time.perf_counter() - t0
     return x
 
 
