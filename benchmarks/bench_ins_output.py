@@ -80,6 +80,27 @@ def accuracy(tmp: Path, hours: float) -> None:
               f"({len(within)} params)   fit ok {sol.summary['fit']['ok']}   {sol.summary['runtime_s']:.2f} s")
 
 
+def _reset_peak() -> bool:
+    """Reset the process's peak resident set (Linux: ``/proc/self/clear_refs``), so that the next
+    reading of VmHWM is the peak of what follows."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_mb() -> float:
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def speed(path3: Path, path30: Path, repeat: int) -> None:
     print("# speed: semi-analytic, 1 Hz INS output, 60 s nodes (the log read is timed apart: issue 13)")
     res = {}
@@ -91,15 +112,19 @@ def speed(path3: Path, path30: Path, repeat: int) -> None:
         t0 = time.perf_counter()
         log = read_log(p, with_imu=False, topics=["/ins/nav", "/fix", "/ins/reset", "/log", "/heading", "/truth/nav"])
         read_s = time.perf_counter() - t0
-        ts = []
+        rss_read = _peak_mb()
+        ts, peaks = [], []
         for _ in range(repeat):
+            sol = None
+            exact = _reset_peak()
             t0 = time.perf_counter()
             sol = smooth_ins_output(log, SmootherConfig())
             ts.append(time.perf_counter() - t0)
+            peaks.append(_peak_mb())
         res[label] = float(np.median(ts))
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         print(f"{label:5s} nodes {sol.summary['nodes']:6d}  smooth median {res[label]:6.2f} s (of {repeat})  "
-              f"read {read_s:6.1f} s  peak RSS so far {rss:7.0f} MB  split {sol.summary['time_s']}  "
+              f"peak RSS while smoothing {max(peaks):7.0f} MB{'' if exact else ' (process peak)'}  "
+              f"read {read_s:6.1f} s (peak {rss_read:.0f} MB with /truth/nav)  split {sol.summary['time_s']}  "
               f"RMS {horizontal_rms(log, sol.t_s, sol.r_e_m):.0f} m")
         del log, sol
     print(f"30 d / 3 d time ratio {res['30 d'] / res['3 d']:.2f} (target <= 11)")

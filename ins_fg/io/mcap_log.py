@@ -915,9 +915,10 @@ def _no_start_hint(source: str) -> str:
     return f" (start from {source})"
 
 
-def _decode_json(path: Path, topic: str, parts: list[bytes], lts: list[int]) -> list[dict]:
+def _decode_json(path: Path, topic: str, parts: list[bytes], lts: list[int], offset: int = 0) -> list[dict]:
     """All JSON messages of a topic in one parse (orjson; the standard library where orjson
-    refuses, e.g. ``NaN``, which ``json.dumps`` writes); a bad message is named."""
+    refuses, e.g. ``NaN``, which ``json.dumps`` writes); a bad message is named (``offset``: the
+    number of the topic's messages before ``parts``)."""
     blob = b"[" + b",".join(parts) + b"]"
     n = len(parts)
     for loads in (_json_loads, json.loads):
@@ -934,9 +935,10 @@ def _decode_json(path: Path, topic: str, parts: list[bytes], lts: list[int]) -> 
         try:
             r = json.loads(p)
         except ValueError as e:
-            raise LogError(f"{path}: message {i + 1} on {topic} at log time {lts[i]} ns is not valid JSON: {e}") from None
+            raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lts[i]} ns is not valid JSON: "
+                           f"{e}") from None
         if not isinstance(r, dict):
-            raise LogError(f"{path}: message {i + 1} on {topic} at log time {lts[i]} ns is JSON "
+            raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lts[i]} ns is JSON "
                            f"{type(r).__name__}, not an object")
         recs.append(r)
     return recs
@@ -952,9 +954,11 @@ def _check_offsets(path: Path, what: str, d_ns: NDArray, bad: NDArray, detail, s
                    f"{TIME_TOL_NS / 1e6:g} ms){_no_start_hint(source)}")
 
 
-def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start: int, source: str) -> NDArray:
+def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start: int, source: str,
+                    offset: int = 0) -> NDArray:
     """Give every record a ``t_s`` (s since the start) from its log time, or check the one it
-    has; returns them all, (n,) s."""
+    has; returns them all, (n,) s (``offset``: the topic's messages before ``recs``, for the
+    message numbers in errors)."""
     rel_s = (lt - start) / 1e9
     vals = [r.get("t_s") for r in recs]
     kinds = set(map(type, vals))
@@ -962,7 +966,7 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
     if ts is None or not np.isfinite(ts).all():
         for i, v in enumerate(vals):
             if v is not None and not (type(v) in (int, float) and np.isfinite(v)):
-                raise LogError(f"{path}: message {i + 1} on {topic} at log time {lt[i]} ns: t_s = {v!r} "
+                raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lt[i]} ns: t_s = {v!r} "
                                f"is not a finite number")
     if type(None) in kinds:
         for i in np.nonzero(np.isnan(ts))[0].tolist():
@@ -971,7 +975,8 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
     bad = np.abs(d_ns) > TIME_TOL_NS
     if bad.any():
         _check_offsets(path, f"{topic} t_s", d_ns, bad,
-                       lambda i: f"message {i + 1} on {topic}: t_s = {float(ts[i])!r} s but its log time {lt[i]} ns is "
+                       lambda i: f"message {offset + i + 1} on {topic}: t_s = {float(ts[i])!r} s but its log time "
+                                 f"{lt[i]} ns is "
                                  f"{rel_s[i]:.6f} s after the start {start} ns", source)
     return ts
 
@@ -1086,6 +1091,11 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     fixes = None
     for topic in list(col.json):
         parts, lts = col.json.pop(topic)
+        if len(parts) > NAV_BATCH and topic != "/fix" and col.schema_name.get(topic) != _FIX_SCHEMA and \
+                _looks_like_nav(parts[0]):
+            log_times[topic] = np.array(lts, np.int64)
+            nav[topic] = _nav_batched(p, topic, parts, lts, start, source)
+            continue
         recs = _decode_json(p, topic, parts, lts)
         lt = np.array(lts, np.int64)
         log_times[topic] = lt
@@ -1118,6 +1128,45 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
                                      f"(start {start} ns + those)", source)
         imu = (t, th, dv)
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
+
+
+NAV_BATCH = 65536
+"""Navigation topics longer than this are decoded this many messages at a time straight into
+columns, so that a month of 1 Hz output never holds millions of decoded records at once."""
+_NAV_KEYS = ("t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps", "rpy_deg")
+
+
+def _looks_like_nav(part: bytes) -> bool:
+    try:
+        r = _json_loads(part)
+    except ValueError:
+        return False
+    return isinstance(r, dict) and all(k in r for k in _NAV_KEYS)
+
+
+def _nav_batched(p: Path, topic: str, parts: list[bytes], lts: list[int], start: int, source: str) -> NavSeries:
+    """A long navigation topic decoded in batches of :data:`NAV_BATCH` messages."""
+    cols: list[NavSeries] = []
+    n = len(parts)
+    for i0 in range(0, n, NAV_BATCH):
+        sub = parts[i0:i0 + NAV_BATCH]
+        lt = np.array(lts[i0:i0 + NAV_BATCH], np.int64)
+        recs = _decode_json(p, topic, sub, lts[i0:i0 + NAV_BATCH], offset=i0)
+        t_s = _relative_times(p, topic, recs, lt, start, source, offset=i0)
+        try:
+            ns = _nav_from_records(recs, t_s)
+        except (KeyError, TypeError, ValueError) as e:
+            raise LogError(f"{p}: {topic}: a navigation record in messages {i0 + 1} to {i0 + len(sub)} lacks a field "
+                           f"or has a bad one ({type(e).__name__}: {e})") from None
+        if cols and set(ns.extra) != set(cols[0].extra):
+            raise LogError(f"{p}: {topic}: messages {i0 + 1} to {i0 + len(sub)} have the extra fields "
+                           f"{sorted(ns.extra)}, the earlier ones {sorted(cols[0].extra)}")
+        cols.append(ns)
+        del recs
+    parts.clear()
+    cat = {k: np.concatenate([getattr(c, k) for c in cols]) for k in _NAV_KEYS}
+    extra = {k: np.concatenate([c.extra[k] for c in cols]) for k in cols[0].extra}
+    return NavSeries(**cat, extra=extra)
 
 
 def _iter_records(f) -> Iterator[tuple]:
