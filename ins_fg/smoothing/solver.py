@@ -18,10 +18,11 @@ last node's go to the last interval) into one ``gtsam.JacobianFactor``, so Pytho
 ``n`` factors rather than ``6 n``. Every column is multiplied by its scale (:class:`Space`) before
 GTSAM sees it, so that states in metres and in radians per second keep their precision.
 
-Elimination is QR in time order with the static variable last: each conditional is on the next
-node (and the static variable), so the Bayes net is a chain and the marginal covariances follow by
-an O(n) backward recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no
-normal equations formed.
+A static variable is carried by every node as a copy tied to the next node's (:func:`augment`),
+so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
+node, so the Bayes net is a chain and the marginal covariances follow by an O(n) backward
+recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no normal equations
+formed.
 
 :func:`gauss_newton` runs Gauss-Newton with a backtracking line search over the nodes
 ``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
@@ -114,9 +115,60 @@ def _sep_factor(g, keys_row: NDArray, As_row: list, b_row: NDArray, space: Space
                                    -b_row, mdl))
 
 
+STATIC_TIE = 1e-6
+"""With a static variable, every node carries a copy of it, tied to the next node's copy by rows
+``(theta_{k+1} - theta_k) / (STATIC_TIE * static_scale)``: the graph stays a chain (GTSAM's
+elimination of one variable shared by every factor costs O(n^2) in its variable index: 30x the
+time for 10x the nodes), and the copies differ by a random walk of ``STATIC_TIE`` scales per
+interval (1e-6: a relative change below 1e-4 over 10^4 intervals, in the sigmas below 1e-8)."""
+
+
+def augmented_space(space: Space) -> Space:
+    """The chain's space when each node carries the static variable: ``D + P``, no static."""
+    return Space(space.D + space.P, np.r_[space.scale, space.static_scale], 0, np.zeros(0))
+
+
+def augment(blocks: list, space: Space, lo: int) -> list:
+    """Blocks with the static variable moved into each node's copy (see :data:`STATIC_TIE`): a
+    static column goes to the row's (first) node, a static-only row to node ``lo``, and each
+    between factor gets the tie rows."""
+    D, P = space.D, space.P
+    out = []
+    for kind, keys, As, b in blocks:
+        cols = list(range(keys.shape[1]))
+        stat = [c for c in cols if np.all(keys[:, c] == STATIC)]
+        node = [c for c in cols if c not in stat]
+        m, r = b.shape
+        A_st = sum(As[c] for c in stat) if stat else None
+        if not node:
+            A = np.zeros((m, r, D + P))
+            A[:, :, D:] = A_st
+            out.append((kind, np.full((m, 1), lo), [A], b))
+            continue
+        newA = []
+        for i, c in enumerate(node):
+            A = np.zeros((m, r, D + P))
+            A[:, :, :D] = As[c]
+            if i == 0 and A_st is not None:
+                A[:, :, D:] = A_st
+            newA.append(A)
+        keys2 = keys[:, node]
+        if kind == "between":
+            tie = 1.0 / (STATIC_TIE * space.static_scale)
+            Ti = np.zeros((m, P, D + P))
+            Tj = np.zeros((m, P, D + P))
+            Ti[:, :, D:] = -np.diag(tie)
+            Tj[:, :, D:] = np.diag(tie)
+            newA = [np.concatenate([newA[0], Ti], axis=1), np.concatenate([newA[1], Tj], axis=1)]
+            b = np.concatenate([b, np.zeros((m, P))], axis=1)
+        out.append((kind, keys2, newA, b))
+    return out
+
+
 def graph(blocks: list, space: Space, lo: int, n: int):
     """A ``gtsam.GaussianFactorGraph`` of the blocks of the window ``[lo, lo + n)``: node ``k`` is
-    GTSAM key ``k - lo``, the static variable key ``n`` (so natural ordering eliminates it last).
+    GTSAM key ``k - lo``. With a static variable, each node carries a copy of it
+    (:func:`augment`), so every variable has dimension ``D + P``.
 
     Parameters
     ----------
@@ -126,11 +178,14 @@ def graph(blocks: list, space: Space, lo: int, n: int):
     """
     import gtsam
 
-    D, P = space.D, space.P
-    sK = n
+    if space.P:
+        return graph(augment(blocks, space, lo), augmented_space(space), lo, n)
+    D = space.D
 
     def key_of(k: int) -> int:
-        return sK if k == STATIC else k - lo
+        if k == STATIC:
+            raise SolverError("internal: a static key in a space without a static variable")
+        return k - lo
 
     g = gtsam.GaussianFactorGraph()
     between = [blk for blk in blocks if blk[0] == "between"]
@@ -146,23 +201,16 @@ def graph(blocks: list, space: Space, lo: int, n: int):
     if n_int != n - 1 or int(bkeys[0, 0]) != lo:
         raise SolverError(f"internal: the between block covers {n_int} intervals from node {int(bkeys[0, 0])}, "
                           f"the window {n - 1} from node {lo}")
-    has_s = P > 0
-    parts_i, parts_j, parts_s, parts_b = [Bs[0]], [Bs[1]], [], [bb]
-    if has_s:
-        parts_s.append(Bs[2] if bkeys.shape[1] == 3 else np.zeros((n_int, bb.shape[1], P)))
+    parts_i, parts_j, parts_b = [Bs[0]], [Bs[1]], [bb]
     for kind, keys, As, b in blocks:
         if kind == "between":
             continue
-        node_cols = [c for c in range(keys.shape[1]) if np.all(keys[:, c] != STATIC)]
-        stat_cols = [c for c in range(keys.shape[1]) if np.all(keys[:, c] == STATIC)]
-        if kind == "prior" or len(node_cols) != 1 or len(node_cols) + len(stat_cols) != keys.shape[1]:
+        if kind == "prior" or keys.shape[1] != 1:
             for r in range(len(keys)):
                 _sep_factor(g, keys[r], [A[r] for A in As], b[r], space, key_of)
             continue
-        cN = node_cols[0]
-        k = keys[:, cN] - lo
-        A_node = As[cN]
-        A_stat = As[stat_cols[0]] if stat_cols else None
+        k = keys[:, 0] - lo
+        A_node = As[0]
         # rank the rows within their interval (the last interval also carries the last node's):
         # each rank puts at most one measurement in each interval's factor
         slot = np.minimum(k, n_int - 1)
@@ -185,31 +233,19 @@ def graph(blocks: list, space: Space, lo: int, n: int):
             parts_i.append(Pi)
             parts_j.append(Pj)
             parts_b.append(Pb)
-            if has_s:
-                Ps = np.zeros((n_int, r, P))
-                if A_stat is not None:
-                    Ps[itv] = A_stat[sel]
-                parts_s.append(Ps)
-            elif A_stat is not None:
-                raise SolverError(f"internal: block {kind!r} has a static column but the space has none")
     s = space.scale[None, None, :]
     A_i = np.concatenate(parts_i, axis=1) * s
     A_j = np.concatenate(parts_j, axis=1) * s
     B = -np.concatenate(parts_b, axis=1)
     mdl = gtsam.noiseModel.Unit.Create(B.shape[1])
     JF = gtsam.JacobianFactor
-    if has_s:
-        A_s = np.concatenate(parts_s, axis=1) * space.static_scale[None, None, :]
-        for m in range(n_int):
-            g.add(JF(m, A_i[m], m + 1, A_j[m], sK, A_s[m], B[m], mdl))
-    else:
-        for m in range(n_int):
-            g.add(JF(m, A_i[m], m + 1, A_j[m], B[m], mdl))
+    for m in range(n_int):
+        g.add(JF(m, A_i[m], m + 1, A_j[m], B[m], mdl))
     return g
 
 
 def eliminate(g):
-    """QR elimination in natural (time) order: a chain Bayes net, the static variable last."""
+    """QR elimination in natural (time) order: a chain Bayes net."""
     import gtsam
 
     return g.eliminateSequential(gtsam.Ordering.NaturalGaussianFactorGraph(g), gtsam.EliminateQR)
@@ -226,19 +262,19 @@ def solve(g, n: int, space: Space, with_model: bool = False):
     """
     import gtsam
 
+    sp = augmented_space(space) if space.P else space
     vv = eliminate(g).optimize()
-    d = np.zeros((n, space.D))
+    d = np.zeros((n, sp.D))
     for k in range(n):
         d[k] = vv.at(k)
-    d *= space.scale[None, :]
-    ds = vv.at(n) * space.static_scale if space.P else None
+    d *= sp.scale[None, :]
+    ds = d[0, space.D:].copy() if space.P else None
+    d = d[:, :space.D]
     if not with_model:
         return d, ds
     zero = gtsam.VectorValues()
     for k in range(n):
-        zero.insert(k, np.zeros(space.D))
-    if space.P:
-        zero.insert(n, np.zeros(space.P))
+        zero.insert(k, np.zeros(sp.D))
     return d, ds, float(g.error(zero) - g.error(vv))
 
 
@@ -261,56 +297,40 @@ class Marginals:
 def chain_covariances(bn, n: int, space: Space) -> Marginals:
     """Marginal covariances of every node (and of the static variable) from a chain Bayes net.
 
-    With ``x_k = R^-1 (d - S x_{k+1} - T theta) + R^-1 e``, the joint of ``[x_k; theta]`` follows
-    from that of ``[x_{k+1}; theta]`` backwards: ``P_k = R^-1 R^-T + G Y_{k+1} G^T`` with
-    ``G = -R^-1 [S T]``, O(n), no normal equations.
+    With ``x_k = R^-1 (d - S x_{k+1}) + R^-1 e`` the backward recursion is
+    ``P_k = R^-1 R^-T + G P_{k+1} G^T``, ``G = -R^-1 S`` (the Rauch-Tung-Striebel form of the
+    square-root smoother): O(n), no normal equations. With a static variable the nodes carry its
+    copies (:func:`augment`): its covariance is the copy's at the first node, the cross-covariance
+    each node's with its own copy.
     """
-    D, P = space.D, space.P
+    sp = augmented_space(space) if space.P else space
+    D = sp.D
     conds = [bn.at(i) for i in range(bn.size())]
     by_key = {int(c.firstFrontalKey()): c for c in conds}
-    if len(by_key) != n + (1 if P else 0):
-        raise SolverError("internal: the elimination did not give one conditional per variable")
+    if len(by_key) != n:
+        raise SolverError("internal: the elimination did not give one conditional per node")
     R = np.zeros((n, D, D))
     Sn = np.zeros((n, D, D))
-    Ts = np.zeros((n, D, P))
     for k in range(n):
         c = by_key[k]
         A = c.jacobian()[0]
         keys = [int(q) for q in c.keys()]
         R[k] = A[:, :D]
-        col = D
-        for q in keys[1:]:
-            if P and q == n:
-                Ts[k] = A[:, col:col + P]
-                col += P
-            elif q == k + 1:
-                Sn[k] = A[:, col:col + D]
-                col += D
-            else:
+        if len(keys) > 1:
+            if keys != [k, k + 1]:
                 raise SolverError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
+            Sn[k] = A[:, D:2 * D]
     Ri = np.linalg.inv(R)
     Gx = -Ri @ Sn
     Pn = Ri @ np.swapaxes(Ri, -1, -2)
-    sc = space.scale
-    if not P:
-        for k in range(n - 2, -1, -1):
-            Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
-        return Marginals(Pn * sc[None, :, None] * sc[None, None, :])
-    cs = by_key[n]
-    Rs = cs.jacobian()[0][:, :P]
-    Rsi = np.linalg.inv(Rs)
-    Pss = Rsi @ Rsi.T
-    Gs = -Ri @ Ts
-    Cx = np.zeros((n, D, P))
-    Cx[n - 1] = Gs[n - 1] @ Pss
-    Pn[n - 1] += Gs[n - 1] @ Pss @ Gs[n - 1].T
     for k in range(n - 2, -1, -1):
-        GC = Gx[k] @ Cx[k + 1]
-        Cx[k] = GC + Gs[k] @ Pss
-        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T + GC @ Gs[k].T + Gs[k] @ GC.T + Gs[k] @ Pss @ Gs[k].T
-    ss = space.static_scale
-    return Marginals(Pn * sc[None, :, None] * sc[None, None, :], Pss * ss[:, None] * ss[None, :],
-                     Cx * sc[None, :, None] * ss[None, None, :])
+        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
+    sc = sp.scale
+    Pn = Pn * sc[None, :, None] * sc[None, None, :]
+    if not space.P:
+        return Marginals(Pn)
+    d = space.D
+    return Marginals(Pn[:, :d, :d].copy(), Pn[0, d:, d:].copy(), Pn[:, :d, d:].copy())
 
 
 def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
@@ -469,7 +489,7 @@ class MarginalPrior:
 
 def marginalise(problem: Problem, x: Any, lo: int, cut: int, prior: Any, blocks: list) -> MarginalPrior:
     """Eliminate nodes ``[lo, cut)`` into a :class:`MarginalPrior` on node ``cut`` (and on the
-    static variable, when there is one).
+    static variable, when there is one: the node's copy of it, :func:`augment`).
 
     ``blocks`` are the problem's blocks of nodes ``[lo, cut + 1)`` with the between factors of
     ``[lo, cut)`` only: the factors that involve a node to be eliminated, and no others (the
@@ -486,19 +506,16 @@ def marginalise(problem: Problem, x: Any, lo: int, cut: int, prior: Any, blocks:
     jf = gtsam.JacobianFactor(rest)
     A, b = jf.jacobian()
     keys = [int(q) for q in jf.keys()]
-    want = [cut - lo] + ([n] if problem.space.P else [])
-    if sorted(keys) != sorted(want):
-        raise SolverError(f"internal: the marginal after node {cut - 1} is on {keys}, not on {want}")
-    if keys != want:  # the static variable first: put the node's columns first
-        P = problem.space.P
-        A = np.hstack([A[:, P:], A[:, :P]])
+    if keys != [cut - lo]:
+        raise SolverError(f"internal: the marginal after node {cut - 1} is on {keys}, not on node {cut}")
     return MarginalPrior(problem, cut, A, b, x)
 
 
 def linear_custom_graph(problem: Problem, x0: Any):
     """The problem's factors, linearised at ``x0``, as ``gtsam.CustomFactor`` objects over the steps
     from ``x0`` (node ``k`` is key ``k`` with a ``D`` vector, the static variable key ``n``): the same
-    rows that :func:`graph` stacks, one factor per node interval and one per prior, for GTSAM's own
+    rows that :func:`graph` stacks (each node with its copy of the static variable), one factor per
+    node interval and one per prior, for GTSAM's own
     nonlinear optimisers (``benchmarks/bench_ins_output.py`` times
     ``gtsam.LevenbergMarquardtOptimizer`` on it). For a linear problem this is the problem itself.
 
@@ -531,25 +548,20 @@ def linear_custom_graph(problem: Problem, x0: Any):
 
         return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(b)), keys, error)
 
+    spa = augmented_space(sp) if sp.P else sp
     for i in range(g.size()):
         f = g.at(i)
         keys = [int(q) for q in f.keys()]
         A, b = f.jacobian()
-        blocks, col = [], 0
-        for q in keys:
-            dim = sp.P if (sp.P and q == n) else sp.D
-            blocks.append(A[:, col:col + dim])
-            col += dim
+        blocks = [A[:, j * spa.D:(j + 1) * spa.D] for j in range(len(keys))]
         out.add(make(keys, blocks, b))
     values = gtsam.Values()
     for k in range(n):
-        values.insert(k, np.zeros(sp.D))
-    if sp.P:
-        values.insert(n, np.zeros(sp.P))
+        values.insert(k, np.zeros(spa.D))
 
     def to_steps(result):
-        d = np.stack([result.atVector(k) for k in range(n)]) * sp.scale[None, :]
-        ds = result.atVector(n) * sp.static_scale if sp.P else None
-        return d, ds
+        d = np.stack([result.atVector(k) for k in range(n)]) * spa.scale[None, :]
+        ds = d[0, sp.D:].copy() if sp.P else None
+        return d[:, :sp.D], ds
 
     return out, values, to_steps
