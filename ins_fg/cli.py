@@ -18,10 +18,12 @@ log speed, heading) to an MCAP file. SCENARIO is a TOML file or a built-in name
 (see datasets/scenarios/). Options override the file."""
 
 
-SMOOTH_HELP = """Smooth a strapdown voyage log: raw IMU increments, fixes, log speed, heading and height
-into the best trajectory, its marginal uncertainty and the IMU errors (GTSAM factor graph,
-Earth-rate preintegration in ECEF). Bad fixes are rejected by a robust kernel and listed in the
-summary."""
+SMOOTH_HELP = """Smooth a voyage log into the best trajectory, its marginal uncertainty and the sensor
+errors (GTSAM factor graph). A log with raw strapdown /imu increments: fixes, log speed, heading and
+height with Earth-rate preintegration in ECEF (docs/smoother.md). A log with only the INS's own
+output (/ins/nav: semi-analytic, geometric, analytic INS, or a strapdown INS without /imu): the INS's
+error state and drifts, its resets, fixes, log and heading (docs/ins_output_smoothing.md). Bad
+fixes are rejected by a robust kernel and listed in the summary."""
 
 
 ALLAN_HELP = """IMU noise from a static recording: the overlapping Allan deviation of every gyro and
@@ -80,16 +82,23 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--summary", metavar="summary.json", help="write a JSON run summary")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
-    m = sub.add_parser("smooth", help="smooth a strapdown voyage log with a GTSAM factor graph", description=SMOOTH_HELP)
-    m.add_argument("log", metavar="voyage.mcap", help="voyage log with raw /imu increments (and /fix, /log, /heading, /depth)")
+    m = sub.add_parser("smooth", help="smooth a voyage log (raw IMU or INS output) with a GTSAM factor graph",
+                       description=SMOOTH_HELP)
+    m.add_argument("log", metavar="voyage.mcap", help="voyage log with raw /imu increments or /ins/nav output (and /fix, "
+                   "/log, /heading, /depth, /ins/reset)")
     m.add_argument("-o", "--output", required=True, metavar="solution.mcap",
-                   help="output MCAP: /solution/nav, /solution/imu_errors, /solution/fix (written atomically)")
+                   help="output MCAP: /solution/nav, /solution/imu_errors, /solution/fix, and for INS output /solution/ins_errors (written atomically)")
     m.add_argument("--summary", metavar="summary.json", help="write the run summary as JSON (atomically)")
     m.add_argument("--method", choices=["batch", "fixed-lag"], help="whole voyage at once, or a sliding window")
     m.add_argument("--node-interval", metavar="DUR", help="time between graph nodes, e.g. 10s (bare number: seconds)")
     m.add_argument("--fixes-every", metavar="DUR", help="thin the fixes to one per DUR, e.g. 6h (bare number: hours)")
     m.add_argument("--config", metavar="smooth.toml", help="smoother settings ([smoother] section; see docs/smoother.md)")
     m.add_argument("--robust", choices=["cauchy", "huber", "none"], help="robust kernel on fixes, log and heading")
+    m.add_argument("--ins", metavar="TYPE", choices=["semi_analytic", "geometric", "analytic", "strapdown"],
+                   help="the INS type of a log without raw /imu (semi_analytic, geometric, analytic, strapdown); "
+                   "a simulated log says it itself (docs/ins_output_smoothing.md)")
+    m.add_argument("--problem", choices=["auto", "raw-imu", "ins-output"],
+                   help="raw IMU increments or the INS's own output (default: by what the log holds)")
     m.add_argument("--imu-grade", metavar="NAME", help="take the IMU noise and bias priors from this sensor grade "
                    "(nav_rlg, tactical, ...; default: the log's own scenario, else nav_rlg)")
     m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
@@ -244,6 +253,11 @@ def _smooth(a: argparse.Namespace) -> int:
         over["method"] = a.method
     if a.node_interval:
         over["node_interval_s"] = _dur(a.node_interval, "s", "--node-interval")
+        over["ins_output"] = {**cfg.ins_output, "node_interval_s": over["node_interval_s"]}
+    if a.ins:
+        over["ins_type"] = a.ins
+    if a.problem:
+        over["problem"] = a.problem.replace("-", "_")
     if a.fixes_every:
         over["fixes_every_s"] = _dur(a.fixes_every, "h", "--fixes-every")
     if a.robust:

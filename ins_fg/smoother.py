@@ -49,7 +49,7 @@ factor's own model error: gravity is interpolated linearly between nodes, and 1 
 within a 10 s interval changes gravitation by about 3e-6 m/s^2 (3e-5 m/s over the interval)."""
 ARW_FLOOR_DEG_RTH = 1e-4
 """Smallest gyro angle random walk the smoother assumes, deg/sqrt(h)."""
-INPUT_TOPICS = ("/imu", "/imu/table", "/ins/nav", "/fix", "/log", "/heading", "/depth")
+INPUT_TOPICS = ("/imu", "/imu/table", "/ins/nav", "/fix", "/log", "/heading", "/depth", "/ins/reset", "/ins/esg")
 """What the smoother reads from a voyage log (the truth is not decoded)."""
 STALL_PROMISE = 1e-3
 """When no step along the Gauss-Newton direction lowers the cost, the solution counts as converged
@@ -139,6 +139,10 @@ class SmootherConfig:
     # fixed lag
     window_s: float = 7200.0
     lag_s: float = 3600.0
+    # which problem: raw IMU increments or the INS's own output (docs/ins_output_smoothing.md)
+    problem: str = "auto"
+    ins_type: str | None = None
+    ins_output: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.method not in ("batch", "fixed-lag"):
@@ -155,6 +159,10 @@ class SmootherConfig:
             raise SmootherError(f"smoother.init = {self.init!r}: expected 'log' or 'gyrocompass'")
         if self.lag_s >= self.window_s:
             raise SmootherError("smoother.lag_s must be shorter than smoother.window_s")
+        if self.problem not in ("auto", "raw_imu", "ins_output"):
+            raise SmootherError(f"smoother.problem = {self.problem!r}: expected 'auto', 'raw_imu' or 'ins_output'")
+        if not isinstance(self.ins_output, dict):
+            raise SmootherError("smoother.ins_output: expected a table of INS-output settings")
 
     @classmethod
     def from_dict(cls, d: dict) -> SmootherConfig:
@@ -1538,7 +1546,11 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     if not isinstance(log, VoyageLog):
         log = read_log(log, topics=list(INPUT_TOPICS))
     t_read = time.perf_counter() - wall0
-    cfg, noise_src = _fill_imu_defaults(config or SmootherConfig(), log)
+    cfg0 = config or SmootherConfig()
+    sol = _other_problem(log, cfg0, wall0, t_read)
+    if sol is not None:
+        return sol
+    cfg, noise_src = _fill_imu_defaults(cfg0, log)
     if cfg.method == "fixed-lag":
         from .fixed_lag import smooth_fixed_lag
 
@@ -1565,6 +1577,24 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     sol = make_solution(p, L, x, cov, wts, cfg, log, stats, noise_src)
     _finish_summary(sol.summary, wall0)
     return sol
+
+
+def _other_problem(log: VoyageLog, cfg: SmootherConfig, wall0: float, t_read: float):
+    """The INS-output (or ESG) problem when the log needs it (:mod:`ins_fg.smoothing.dispatch`);
+    None for the raw-IMU problem."""
+    from .smoothing.dispatch import pick_problem
+
+    kind, ins_type = pick_problem(log, cfg.problem, cfg.ins_type)
+    if kind == "raw_imu":
+        return None
+    if kind == "esg":
+        raise SmootherError(f"{log.path}: an ESG INS log: its drift-coefficient smoother is not in this build yet")
+    from .smoothing.ins_output import InsOutputOptions, smooth_ins_output
+
+    over = dict(cfg.ins_output)
+    if ins_type is not None:
+        over["ins_type"] = ins_type
+    return smooth_ins_output(log, cfg, InsOutputOptions.from_dict(over), wall0, t_read)
 
 
 def _finish_summary(summary: dict, wall0: float) -> None:

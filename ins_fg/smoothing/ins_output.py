@@ -1197,7 +1197,7 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
     if pb.headm:
         meas["/heading"] = {"used": pb.headm["samples"], "rejected": 0, "nodes": int(len(pb.headm["node"]))}
     summary = {
-        "problem": "ins_output", "ins_type": pb.opts.ins_type, "azimuth": pb.opts.azimuth,
+        "problem": "ins_output", "method": "batch", "ins_type": pb.opts.ins_type, "azimuth": pb.opts.azimuth,
         "nodes": N, "node_interval_s": pb.opts.node_interval_s, "substep_s": pb.opts.substep_s,
         "state_dim": lay.d, "static_dim": pb.p, "drift_model_source": pb.param_source,
         "drift_model": {k: v for k, v in asdict(pb.model).items()},
