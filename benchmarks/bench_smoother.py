@@ -138,21 +138,21 @@ def part_lm() -> None:
     import gtsam
 
     from factors.custom import custom_graph
-    from ins_fg import smoother as S
+    from ins_fg.smoothing import raw_imu, solver
 
     for hours in (0.5, 1.0):
         log = read_log(voyage(hours, 1, reset=False, rate=100.0))
-        cfg, _ = S._fill_imu_defaults(SmootherConfig(robust="none"), log)
-        p = S.prepare(log, cfg)
-        L = S._Layout(p)
-        x, fa, stats = S.start_state(p, cfg, L)
+        cfg, _ = raw_imu.fill_imu_defaults(SmootherConfig(robust="none"), log)
+        p = raw_imu.prepare(log, cfg)
+        prob = raw_imu.RawImuProblem(p)
+        x, fa, stats = raw_imu.start_state(p, cfg, prob.L)
         fa[:] = True
-        w = S._Weights(p)
+        prob.fix_active = fa
         t0 = time.perf_counter()
-        xg = S._optimise(p, L, x, cfg, fa, w, False, 10, stats)
+        xg = solver.gauss_newton(prob, x, max_iterations=10, stats=stats)
         t_gn = time.perf_counter() - t0
-        c_gn = S._cost(S._blocks(p, L, xg, w.fix, w.head, w.log, fa))
-        graph, values, to_state = custom_graph(p, L, x, w, fa)
+        c_gn = solver.cost(prob.blocks(xg, 0, prob.n_nodes, None))
+        graph, values, to_state = custom_graph(prob, x)
         params = gtsam.LevenbergMarquardtParams()
         params.setLinearSolverType("MULTIFRONTAL_QR")
         params.setMaxIterations(stats["iterations"])
@@ -160,7 +160,7 @@ def part_lm() -> None:
         opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         result = opt.optimize()
         t_lm = time.perf_counter() - t0
-        c_lm = S._cost(S._blocks(p, L, to_state(result), w.fix, w.head, w.log, fa))
+        c_lm = solver.cost(prob.blocks(to_state(result), 0, prob.n_nodes, None))
         print(f"[lm] {hours:g} h, {len(p.node_t)} nodes: Python-side Gauss-Newton {t_gn:.2f} s ({stats['iterations']} it, "
               f"cost {c_gn:.1f}); gtsam LM on CustomFactors {t_lm:.2f} s ({opt.iterations()} it, cost {c_lm:.1f}); "
               f"ratio {t_lm / t_gn:.1f}x")

@@ -1,40 +1,47 @@
 """The smoother's factors as ``gtsam.CustomFactor``s, for use inside GTSAM's own optimisers.
 
 This is the graph the smoother solves, one nonlinear factor per node interval (the same rows as
-:func:`ins_fg.smoother._graph` stacks), over one ``Vector`` variable per node: the tangent-space
-offset ``delta`` of that node from a reference state (``x = x_ref (+) delta``). It lets a user
-drop the factors into their own GTSAM pipeline, and it is what ``benchmarks/bench_smoother.py``
-hands to ``gtsam.LevenbergMarquardtOptimizer`` to measure the cost of Python factors inside
-GTSAM's C++ optimisers (DOMAIN.md section 7). The rotation Jacobian is taken at ``delta = 0``
-(exact there; off by ``O(|delta_theta|)`` elsewhere), which is enough for LM to converge.
+:func:`ins_fg.smoothing.solver.graph` stacks), over one ``Vector`` variable per node: the
+tangent-space offset ``delta`` of that node from a reference state (``x = x_ref (+) delta``). It
+lets a user drop the factors into their own GTSAM pipeline, and it is what
+``benchmarks/bench_smoother.py`` hands to ``gtsam.LevenbergMarquardtOptimizer`` to measure the
+cost of Python factors inside GTSAM's C++ optimisers (DOMAIN.md section 7). The rotation Jacobian
+is taken at ``delta = 0`` (exact there; off by ``O(|delta_theta|)`` elsewhere), which is enough
+for LM to converge.
+
+The problem is used only through its methods (no import of :mod:`ins_fg`): ``n_nodes``,
+``space.D``, ``interval_blocks(x_local, k)`` (the rows of interval ``k -> k + 1`` over a state
+of nodes ``k, k + 1``) and ``retract_local(x, d, k0)``, as
+:class:`ins_fg.smoothing.raw_imu.RawImuProblem` has them.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def custom_graph(p, L, x_ref, wts, fix_active):
+def custom_graph(problem, x_ref):
     """A ``gtsam.NonlinearFactorGraph`` of CustomFactors, zero initial ``Values``, and a function
-    that turns a solution ``Values`` back into a smoother state."""
+    that turns a solution ``Values`` back into a state of the problem.
+
+    Parameters
+    ----------
+    problem : RawImuProblem (see the module docstring); its weights and active fixes are used.
+    x_ref : the problem's state at every node, the reference of the offsets.
+    """
     import gtsam
 
-    from ins_fg import smoother as S
-
-    N = len(p.node_t)
+    N = problem.n_nodes
+    D = problem.space.D
 
     def local_state(values, k0: int, k1: int):
         d = np.stack([values.atVector(k) for k in range(k0, k1)])
-        return x_ref.sub(k0, k1).retract(d, L)
+        return problem.retract_local(x_ref, d, k0)
 
     def make(k: int):
-        last = k == N - 2
-        hi = k + 2 if last else k + 1
-
         def error(this, values, H):
             xs = local_state(values, k, k + 2)
-            blocks = S._blocks(p, L, xs, wts.fix, wts.head, wts.log, fix_active, k, hi, None, bhi=k + 1, xoff=k)
             res, Ai, Aj = [], [], []
-            for kind, keys, As, b in blocks:
+            for kind, keys, As, b in problem.interval_blocks(xs, k):
                 if kind == "between":
                     res.append(b[0])
                     Ai.append(As[0][0])
@@ -51,7 +58,7 @@ def custom_graph(p, L, x_ref, wts, fix_active):
                 H[1] = np.vstack(Aj)
             return np.concatenate(res)
 
-        rows = len(error(None, _zero_values(k, k + 2, L.D), None))
+        rows = len(error(None, _zero_values(k, k + 2, D), None))
         return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows), [k, k + 1], error)
 
     graph = gtsam.NonlinearFactorGraph()
@@ -59,7 +66,7 @@ def custom_graph(p, L, x_ref, wts, fix_active):
         graph.add(make(k))
     values = gtsam.Values()
     for k in range(N):
-        values.insert(k, np.zeros(L.D))
+        values.insert(k, np.zeros(D))
 
     def to_state(result):
         return local_state(result, 0, N)

@@ -452,3 +452,88 @@ def marginalise(problem: Problem, x: Any, lo: int, cut: int, prior: Any, blocks:
         P = problem.space.P
         A = np.hstack([A[:, P:], A[:, :P]])
     return MarginalPrior(problem, cut, A, b, x)
+
+
+def without_node(blocks: list, k: int) -> list:
+    """The blocks less the measurement and prior rows that involve node ``k`` (the between rows
+    stay): with ``problem.blocks(x, lo, cut + 1, prior)`` and ``k = cut``, the factors that
+    :func:`marginalise` eliminates."""
+    out = []
+    for kind, keys, As, b in blocks:
+        if kind == "between":
+            out.append((kind, keys, As, b))
+            continue
+        keep = ~np.any(keys == k, axis=1)
+        if keep.all():
+            out.append((kind, keys, As, b))
+        elif keep.any():
+            out.append((kind, keys[keep], [A[keep] for A in As], b[keep]))
+    return out
+
+
+def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: float, optimise,
+              stats: dict | None = None) -> tuple[Any, Marginals, dict]:
+    """Fixed-lag smoothing: the problem's factors in a sliding window of bounded size.
+
+    The window holds the nodes of ``window_s``. After ``optimise`` has solved it, the nodes older
+    than ``window_s - lag_s`` are final: each has seen at least ``lag_s`` of later data. Their
+    marginal covariances are taken inside the window (whose first node carries the marginal prior
+    of everything before it), and then they are marginalised (:func:`marginalise`) into one linear
+    factor on the first node that stays, and on the static variable. Work and memory per window
+    are bounded by the window, so the cost grows linearly with the voyage.
+
+    Parameters
+    ----------
+    problem : Problem
+    x : the problem's starting state (every node).
+    t_s : (n_nodes,) node times, s, increasing.
+    window_s, lag_s : float, window length and lag, s (``0 < lag_s < window_s``).
+    optimise : callable ``(x, lo, hi, prior) -> x``, the problem's optimisation of the window
+        ``[lo, hi)`` (for example one or two :func:`gauss_newton` stages); it leaves the problem
+        in the state its marginals are to be taken in (weights, active measurements).
+    stats : dict, ``marginals_s`` (s) is added to.
+
+    Returns
+    -------
+    x : the final state.
+    marginals : Marginals, every node's from the window in which it became final; the static
+        variable's from the last window.
+    info : dict, ``windows`` (count) and ``max_window_nodes``.
+    """
+    stats = {} if stats is None else stats
+    stats.setdefault("marginals_s", 0.0)
+    N = problem.n_nodes  # type: ignore[attr-defined]
+    sp = problem.space
+    t = np.asarray(t_s, float)
+    cov = np.zeros((N, sp.D, sp.D))
+    cross = np.zeros((N, sp.D, sp.P)) if sp.P else None
+    static = None
+    prior = None
+    lo = 0
+    windows = 0
+    max_nodes = 0
+    while lo < N:
+        hi = int(np.searchsorted(t, t[lo] + window_s, side="right"))
+        hi = min(max(hi, lo + 2), N)
+        if hi >= N - 1:
+            hi = N
+        max_nodes = max(max_nodes, hi - lo)
+        x = optimise(x, lo, hi, prior)
+        t_c = time.perf_counter()
+        M = marginals(problem, x, lo, hi, prior)
+        stats["marginals_s"] += time.perf_counter() - t_c
+        windows += 1
+        static = M.static
+        if hi == N:
+            cov[lo:N] = M.nodes
+            if cross is not None:
+                cross[lo:N] = M.cross
+            break
+        cut = int(np.searchsorted(t, t[lo] + window_s - lag_s, side="right"))
+        cut = min(max(cut, lo + 1), hi - 1)
+        cov[lo:cut] = M.nodes[: cut - lo]
+        if cross is not None:
+            cross[lo:cut] = M.cross[: cut - lo]
+        prior = marginalise(problem, x, lo, cut, prior, without_node(problem.blocks(x, lo, cut + 1, prior), cut))
+        lo = cut
+    return x, Marginals(cov, static, cross), {"windows": windows, "max_window_nodes": max_nodes}

@@ -1,0 +1,1135 @@
+"""The raw-IMU smoothing problem: strapdown increments plus sparse aiding into the best trajectory.
+
+One state per node (every ``node_interval_s`` and at every fix), one GTSAM variable per node:
+
+``[dtheta_b (3), dr_e (3), dv_e (3) | accel bias state | gyro bias state | c_e (3), k (1)]``
+
+(the last block only when a log is used). Between nodes, an Earth-rate IMU preintegration factor
+(:mod:`factors.earth_imu`), the bias drift model (:mod:`factors.bias`) and a random walk of the
+water current and log scale factor. At nodes: the fixes (with lever arm and their own
+covariance), log speed, heading, height (sea level or depth gauge), zero velocity at the dock,
+under robust kernels (:mod:`factors.robust`).
+
+:func:`prepare` validates the log, places the nodes, preintegrates and attaches the aiding
+(:mod:`.aiding`); :func:`forward_filter` gives the starting point and the fix test;
+:class:`RawImuProblem` hands the shared solver (:mod:`.solver`) its whitened blocks
+(:func:`residual_blocks`), vectorised over the voyage; :func:`smooth_raw_imu` runs the batch or
+fixed-lag smoother and builds the :class:`~.solution.Solution`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from factors import bias as fbias
+from factors import earth_imu as fimu
+from factors import measurements as fmeas
+from factors import robust as frobust
+
+from .. import frames
+from ..alignment import gyrocompass
+from ..earth import OMEGA_IE_RADPS
+from ..ins import strapdown
+from ..io.mcap_log import VoyageLog
+from ..modulation import table_track
+from ..rotations import exp_so3, log_so3, skew
+from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
+from . import aiding, solver
+from .config import SmootherConfig, SmootherError
+from .solution import Solution, finish_summary, make_solution
+
+VRW_FLOOR_UG_RTHZ = 3.0
+"""Smallest accelerometer white noise the smoother assumes, micro-g/sqrt(Hz). It also covers the
+factor's own model error: gravity is interpolated linearly between nodes, and 1 m of heave
+within a 10 s interval changes gravitation by about 3e-6 m/s^2 (3e-5 m/s over the interval)."""
+ARW_FLOOR_DEG_RTH = 1e-4
+"""Smallest gyro angle random walk the smoother assumes, deg/sqrt(h)."""
+LOG_SCALE_RW_RTS = 1e-7
+"""Random-walk density of the log scale-factor error, 1/sqrt(s) (30 ppm in 24 h)."""
+SF_RW_FRACTION = 1e-5
+"""The IMU scale factors are static; their random walk is this fraction of the prior sigma per
+sqrt(s) (0.3 % of the prior in 24 h): a numerical floor, not a model of drift."""
+FILTER_MIN_SEGMENT_S = 60.0
+"""The forward filter relinearises (restarts its dead reckoning) at the first fix at least this
+long after the last restart, s."""
+FILTER_MAX_SEGMENT_S = 600.0
+"""... and at the latest after this long, s (short enough that a poor start stays in the linear regime)."""
+FILTER_IEKF_ITERATIONS = 4
+"""Iterations of the forward filter's node update (an iterated EKF) when its attitude moves."""
+FILTER_RELINEARISE_ATT_RAD = 0.2 * np.pi / 180.0
+"""... and at once, node by node, while its attitude correction exceeds this, rad."""
+
+
+def fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConfig, str]:
+    """Fill unset IMU-noise fields from the log's scenario (or the nav_rlg grade)."""
+    import tomllib
+
+    from .sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
+
+    src = "nav_rlg grade (the log has no scenario)"
+    gy, ac = dict(GYRO_PRESETS["nav_rlg"]), dict(ACCEL_PRESETS["nav_rlg"])
+    run = log.metadata.get("ins_fg.run")
+    if cfg.imu_grade is not None:
+        grades = sorted(set(GYRO_PRESETS) & set(ACCEL_PRESETS))
+        if cfg.imu_grade not in grades:
+            raise SmootherError(f"IMU grade {cfg.imu_grade!r} does not exist; the grades are: {', '.join(grades)}")
+        gy, ac = dict(GYRO_PRESETS[cfg.imu_grade]), dict(ACCEL_PRESETS[cfg.imu_grade])
+        src = f"the {cfg.imu_grade} grade (--imu-grade)"
+    elif run and "scenario_toml" in run:
+        sc = tomllib.loads(run["scenario_toml"])
+        gy, ac = sc.get("gyro", gy), sc.get("accel", ac)
+        src = "the log's scenario"
+    c = SmootherConfig(**asdict(cfg))
+
+    def put(name, value):
+        if getattr(c, name) is None:
+            setattr(c, name, value)
+
+    put("arw_deg_rth", max(gy.get("arw_deg_rth", 0.0), gy.get("dither_arw_deg_rth", 0.0), ARW_FLOOR_DEG_RTH))
+    put("vrw_ug_rthz", max(ac.get("vrw_ug_rthz", 0.0), VRW_FLOOR_UG_RTHZ))
+    for s, d, unit, floor in (("gyro", gy, "degph", 1e-4), ("accel", ac, "ug", 1.0)):
+        sig = float(np.hypot(d.get(f"bias_sigma_{unit}", 0.0), np.max(np.abs(d.get(f"bias_{unit}", [0.0]))))) \
+            if f"bias_{unit}" in d else d.get(f"bias_sigma_{unit}", 0.0)
+        put(f"{s}_bias_sigma_{unit}", max(sig, floor))
+        put(f"{s}_markov_sigma_{unit}", d.get(f"markov_sigma_{unit}", 0.0))
+        put(f"{s}_markov_tau_h", d.get("markov_tau_h", 1.0))
+        rrw_key = "rrw_degph_rth" if s == "gyro" else "rrw_ug_rth"
+        put(f"{s}_rrw_{unit}_rth", d.get(rrw_key, 0.0))
+        put(f"{s}_bias_model", "constant_markov" if getattr(c, f"{s}_markov_sigma_{unit}") > 0 else "random_walk")
+        sf = np.abs(np.asarray(d.get("scale_factor_ppm", [0.0]), float))
+        put(f"{s}_sf_sigma_ppm", max(float(np.max(sf)) if sf.size else 0.0, 1.0 if s == "gyro" else 5.0))
+    return c, src
+
+
+def bias_processes(c: SmootherConfig) -> tuple[fbias.BiasProcess, fbias.BiasProcess]:
+    try:
+        acc = fbias.BiasProcess(c.accel_bias_model, c.accel_bias_sigma_ug * MICRO_G, c.accel_markov_sigma_ug * MICRO_G,
+                                c.accel_markov_tau_h * HOUR, c.accel_rrw_ug_rth * MICRO_G / 60.0)
+        gyr = fbias.BiasProcess(c.gyro_bias_model, c.gyro_bias_sigma_degph * DEG_PER_H,
+                                c.gyro_markov_sigma_degph * DEG_PER_H, c.gyro_markov_tau_h * HOUR,
+                                c.gyro_rrw_degph_rth * DEG_PER_H / 60.0)
+    except ValueError as e:
+        raise SmootherError(f"smoother bias model: {e}") from None
+    return acc, gyr
+
+
+# ----------------------------------------------------------------------------- data preparation
+@dataclass
+class Prepared:
+    t0_ns: int
+    node_n: NDArray          # (N,) samples consumed at each node
+    node_t: NDArray          # (N,) node times, s
+    pre: fimu.Preintegrated  # N - 1 factors
+    acc_proc: fbias.BiasProcess
+    gyr_proc: fbias.BiasProcess
+    use_aux: bool
+    fixes: dict              # arrays for the fixes attached to nodes
+    logm: dict | None
+    headm: dict | None
+    heightm: dict
+    zupt_nodes: NDArray
+    x0: dict                 # initial-state prior mean
+    prior_sigma_nav: NDArray
+    gaps: list
+    rejected: list
+    warnings: list
+    cfg: SmootherConfig
+    imu_t_ns: NDArray        # (n,) sample end times used
+    dth_rad: NDArray         # (n, 3) increments used (the sample after a gap scaled to cover it)
+    dv_mps: NDArray
+    dt_nom_s: float
+    fixes_thinned: int
+    pre_whiten: NDArray = None       # (N - 1, 9, 9) inverse Cholesky factor of each IMU factor's covariance
+    mean_input: NDArray = None       # (N - 1, 6) mean measured [specific force, rate] per factor
+    sf_prior: tuple | None = None    # (gyro (3,), accel (3,)) scale-factor prior sigmas, or None
+    C_sb: NDArray | None = None      # (N, 3, 3) IMU (sensor) to hull at each node; None: fixed IMU
+    h_ref_samples: NDArray | None = None  # (n,) depth-gauge height reference per sample, m
+    sample_rep: NDArray | None = None     # (n,) nominal sample intervals each sample covers (> 1 after a gap)
+
+
+def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
+    t, th, dv = log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps
+    if t is None or len(t) < 2:
+        raise SmootherError(f"{log.path}: no /imu samples (need raw IMU increments to smooth)")
+    bad = ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
+    d = np.diff(t)
+    if (d <= 0).any():
+        i = int(np.argmax(d <= 0)) + 1
+        what = "repeats the previous time stamp" if d[i - 1] == 0 else "goes backwards in time"
+        raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s {what} "
+                            f"(previous {t[i - 1] / 1e9:.6f} s)")
+    dt_nom = float(np.median(d))
+    gap_idx = np.nonzero(d > 1.5 * dt_nom)[0] + 1
+    gaps = [{"t_s": float(t[i - 1] / 1e9), "duration_s": float((t[i] - t[i - 1] - dt_nom) / 1e9), "sample": int(i)}
+            for i in gap_idx]
+    return t, th, dv, dt_nom, gaps
+
+
+MOVING_SPEED_MPS = 1.0
+"""Without INS output, a vehicle whose first fixes show more than this speed starts from the
+fixes' track instead of a gyrocompass alignment (which needs it at rest), m/s."""
+
+
+def first_motion(fx: dict, keep: NDArray) -> tuple | None:
+    """The first two kept fixes 1 to 30 s apart, if they show the vehicle moving: ``(t0_s, r0,
+    t1_s, r1)`` (ECEF, m), else None."""
+    idx = np.nonzero(keep)[0]
+    if len(idx) < 2:
+        return None
+    t = np.asarray(fx["t_s"], float)[idx]
+    r = frames.ecef_from_lla(fx["lat_deg"][idx] * DEG, fx["lon_deg"][idx] * DEG,
+                             np.nan_to_num(fx["height_m"][idx]))
+    j = int(np.searchsorted(t, t[0] + 1.0))
+    if j >= len(t) or t[j] - t[0] > 30.0:
+        return None
+    if np.linalg.norm(r[j] - r[0]) / (t[j] - t[0]) < MOVING_SPEED_MPS:
+        return None
+    return float(t[0]), r[0], float(t[j]), r[j]
+
+
+def motion_start(dth, dv, imu_t_ns, t0_ns: int, t_a: float, r_a: NDArray, t_b: float, r_b: NDArray) -> dict:
+    """Initial state of a moving vehicle from two fixes and the IMU between them: velocity from
+    the fixes, attitude from Wahba's problem on two vector pairs, the mean specific force against
+    the upward gravity (the vehicle's own acceleration, unknown, tilts it by a/g) and the hull's
+    forward axis against the direction of motion (a ship's drift angle, a car's slip, are a few
+    degrees). Coarse on purpose: the prior is loose and the forward filter refines it."""
+    t_s = np.asarray(imu_t_ns, np.int64) / 1e9
+    m = (t_s > t_a) & (t_s <= t_b)
+    v = (r_b - r_a) / (t_b - t_a)
+    f_b = dv[m].sum(axis=0) / max(t_b - t_a, 1e-9)
+    up = -frames.gravity_ecef(r_a[None])[0]
+    B = np.outer(up / np.linalg.norm(up), f_b / np.linalg.norm(f_b)) + \
+        0.3 * np.outer(v / np.linalg.norm(v), np.array([1.0, 0.0, 0.0]))
+    U, _, Vt = np.linalg.svd(B)
+    C = U @ np.diag([1.0, 1.0, np.linalg.det(U) * np.linalg.det(Vt)]) @ Vt
+    r0 = r_a + v * (t0_ns / 1e9 - t_a)
+    return {"C": C, "r": r0, "v": v, "source": f"the fixes' track at {t_a:.1f} to {t_b:.1f} s (moving, no /ins/nav)",
+            "motion_start": True}
+
+
+def initial_state(log: VoyageLog, cfg: SmootherConfig, dth, dv, dt_nom_s, fix_first, imu_t_ns=None,
+                   t0_ns: int = 0, moving: tuple | None = None) -> dict:
+    nav = log.nav.get("/ins/nav")
+    if cfg.init == "log" and nav is not None and len(nav):
+        lat, lon, h = nav.lat_deg[0] * DEG, nav.lon_deg[0] * DEG, nav.height_m[0]
+        C_en = frames.C_en(lat, lon)
+        r = frames.ecef_from_lla(lat, lon, h)
+        v = C_en @ nav.vel_ned_mps[0]
+        C = C_en @ frames.C_nb_from_rpy(*(nav.rpy_deg[0] * DEG))
+        return {"C": C, "r": r, "v": v, "source": "/ins/nav at the start"}
+    if fix_first is None:
+        raise SmootherError("no initial position: the log has no /ins/nav and no fix")
+    if cfg.init == "log" and moving is not None:
+        # no INS output and the vehicle moves: start from the fixes' track (alignment in motion)
+        return motion_start(dth, dv, imu_t_ns, t0_ns, *moving)
+    # gyrocompass: inertial-frame coarse alignment over the stationary start
+    span = cfg.dock_s if cfg.dock_s > 0 else 60.0
+    m = max(1, min(len(dth), int(round(span / dt_nom_s))))
+    if m < 10:
+        raise SmootherError(f"gyrocompass: only {m} IMU samples in the first {span:.0f} s (need 10)")
+    lat, lon, h = fix_first
+    t_end = np.asarray(imu_t_ns[:m], np.int64)
+    al = gyrocompass(dth[:m], dv[:m], t_end, t0_ns, lat, lon, h)
+    return {"C": al.C_eb, "r": frames.ecef_from_lla(lat, lon, h), "v": np.zeros(3),
+            "source": f"gyrocompass over the first {al.span_s:.0f} s", "heading_sigma_deg": al.heading_sigma_deg,
+            "lat_rad": lat}
+
+
+def aid_attitude(p: "Prepared", x, aid: dict, m: NDArray):
+    """For the aids ``m``: the hull attitude C_eb at the measurement, the ECEF velocity there,
+    ``M`` with C_eb = C_state(node) @ M (so a state Jacobian is the hull one times M^T), and
+    ``dv_dth`` (n, 3, 3), the velocity's Jacobian with respect to the node's attitude: the
+    velocity change to the measurement is ``C_node u + w`` (specific force resolved at the node,
+    plus gravity and Coriolis), so a tilt of the node turns it."""
+    k = aid["node"][m]
+    M = aid["dC"][m]
+    if aid["C_sb"] is not None:
+        M = M @ aid["C_sb"][m]
+    Ck = x.C[k]
+    u = aid["u"][m]
+    return Ck @ M, x.v[k] + np.einsum("nij,nj->ni", Ck, u) + aid["w"][m], M, -Ck @ skew(u)
+
+
+def check_ins_kind(log: VoyageLog) -> None:
+    """Refuse logs whose /imu is not a hull-fixed strapdown IMU (platform types log torquing
+    increments; a rotating IMU needs its table angle, which the log does not hold)."""
+    import tomllib
+
+    run = log.metadata.get("ins_fg.run", {})
+    if "scenario_toml" not in run:
+        return
+    ins = tomllib.loads(run["scenario_toml"]).get("ins", {})
+    kind = ins.get("type", "strapdown")
+    if kind != "strapdown":
+        raise SmootherError(f"{log.path}: ins.type = {kind!r}: this smoother takes raw strapdown IMU increments; "
+                            f"a {kind} INS logs platform torquing increments (smoothing INS-output logs is a later issue)")
+    if ins.get("rotation", "none") != "none" and not log.json_topics.get("/imu/table"):
+        raise SmootherError(f"{log.path}: ins.rotation = {ins['rotation']!r}: the log does not hold the rotation-table "
+                            f"angles (/imu/table), so the IMU's increments cannot be put in hull axes")
+
+
+def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
+    """Validate the log, place the nodes, preintegrate, attach measurements (no optimisation)."""
+    check_ins_kind(log)
+    t, th, dv, dt_nom_ns, gaps = check_imu(log)
+    nav = log.nav.get("/ins/nav")
+    if cfg.init == "log" and nav is not None and len(nav):
+        # the smoother starts where the INS's own output starts: that is the state it knows
+        i0 = int(np.searchsorted(t, round(nav.t_s[0] * 1e9) + 1, side="right"))  # t is increasing: a view
+        if len(t) - i0 < 2:
+            raise SmootherError(f"{log.path}: no /imu samples after the first /ins/nav record")
+        t, th, dv = t[i0:], th[i0:], dv[i0:]
+        gaps = [dict(g, sample=g["sample"] - i0) for g in gaps if g["sample"] - i0 > 0]
+    dt_nom = dt_nom_ns / 1e9
+    warnings: list[str] = list(log.warnings)
+    rejected: list[dict] = []
+    t0_ns = int(round(nav.t_s[0] * 1e9)) if (cfg.init == "log" and nav is not None and len(nav)) else int(t[0] - dt_nom_ns)
+    n_samp = len(t)
+    # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
+    dth, dvv = (th.astype(float, copy=True), dv.astype(float, copy=True)) if gaps else \
+        (np.asarray(th, float), np.asarray(dv, float))
+    sample_rep = np.ones(len(t), np.int64)
+    for g in gaps:
+        i = g["sample"]
+        fac = (t[i] - t[i - 1]) / dt_nom_ns
+        dth[i] *= fac
+        dvv[i] *= fac
+        sample_rep[i] = max(int(round(fac)), 1)
+    for g in gaps:
+        warnings.append(f"/imu gap of {g['duration_s']:.3f} s after t = {g['t_s']:.3f} s: bridged by holding the "
+                        f"last rate, with extra process noise")
+
+    # fixes: validity and thinning
+    fx = log.fixes
+    fix_t, fix_keep = aiding.select_fixes(fx, t0_ns / 1e9, t[-1] / 1e9, cfg, rejected, warnings)
+    # nodes: a regular grid, plus every kept fix, snapped to IMU sample ends
+    t_end_s = t / 1e9
+    grid = np.arange(t0_ns / 1e9, t_end_s[-1] + 1e-9, cfg.node_interval_s)
+    extra = np.maximum(fix_t[fix_keep], t0_ns / 1e9) if len(fix_t) else np.zeros(0)
+    want = np.unique(np.r_[grid, extra, t_end_s[-1]])
+    n_at = np.searchsorted(t_end_s, want - 0.5 * dt_nom, side="left") + 1  # samples consumed
+    n_at = np.where(want <= t0_ns / 1e9 + 0.5 * dt_nom, 0, np.clip(n_at, 0, n_samp))
+    node_n = np.unique(n_at)
+    node_t = np.where(node_n == 0, t0_ns, t[np.maximum(node_n - 1, 0)]) / 1e9
+    N = len(node_n)
+    if N < 2:
+        raise SmootherError(f"{log.path}: the IMU record is too short to smooth")
+
+    # super-samples inside each node interval
+    M = max(1, int(round(1.0 / (cfg.supersample_hz * dt_nom))))
+    starts, ends, fac_of = [], [], []
+    for k in range(N - 1):
+        a, b = node_n[k], node_n[k + 1]
+        s = np.arange(a, b, M)
+        starts.append(s)
+        ends.append(np.minimum(s + M, b))
+        fac_of.append(np.full(len(s), k))
+    starts, ends, fac_of = np.concatenate(starts), np.concatenate(ends), np.concatenate(fac_of)
+    ss_th, ss_dv = fimu.supersample(dth, dvv, starts, ends)
+    t_begin = np.where(starts > 0, t[np.maximum(starts - 1, 0)], t0_ns)
+    ss_dt = (t[ends - 1] - t_begin) / 1e9
+    noise = fimu.ImuNoise(cfg.arw_deg_rth * DEG_PER_RTH, cfg.vrw_ug_rthz * UG_PER_RTHZ)
+    pre = fimu.preintegrate(ss_th, ss_dv, ss_dt, fac_of, N - 1, noise)
+    for g in gaps:
+        k = int(np.searchsorted(node_n, g["sample"], side="right") - 1)
+        pre.inflate(k, cfg.gap_rate_sigma_dps * DEG, cfg.gap_accel_sigma_mps2, g["duration_s"])
+        g["factor"] = k
+    pre_whiten = np.linalg.inv(np.linalg.cholesky(pre.cov))
+    sums = np.zeros((N - 1, 6))
+    np.add.at(sums, fac_of, np.hstack([ss_dv, ss_th]))
+    mean_input = sums / pre.dt_s[:, None]
+
+    acc_proc, gyr_proc = bias_processes(cfg)
+    fix_first = None
+    if fix_keep.any():
+        i = int(np.argmax(fix_keep))
+        fix_first = (fx["lat_deg"][i] * DEG, fx["lon_deg"][i] * DEG, fx["height_m"][i])
+    moving = first_motion(fx, fix_keep) if (fx is not None and len(fix_t) and "/ins/nav" not in log.nav) else None
+    x0 = initial_state(log, cfg, dth, dvv, dt_nom, fix_first, t, t0_ns, moving)
+    track = table_track(log)
+    # a rotating IMU: the state is the sensor frame's attitude; the table turns it against the hull
+    C_sb = None
+    if track is not None:
+        C_sb = np.swapaxes(track.C_bs(node_t), -1, -2)  # refuses (LogError) times the readings do not cover
+        if "heading_sigma_deg" not in x0:  # /ins/nav gives the hull's attitude
+            x0["C"] = x0["C"] @ np.swapaxes(C_sb[0], -1, -2)
+        warnings.append(f"rotating IMU ({track.mode}): biases are estimated in sensor axes; the hull attitude "
+                        f"comes through the table angles of /imu/table")
+
+    # fixes attached to their nodes
+    fixes = aiding.attach_fixes(fx, fix_t, fix_keep, node_t, dt_nom)
+    n_thinned = int((~fix_keep).sum() - len([r for r in rejected if r["topic"] == "/fix"])) if len(fix_t) else 0
+
+    # log speed and heading: every sample, attached to its nearest node; the hull's motion between
+    # the node and the sample comes from the forward filter's dead reckoning (offsets dC, dv)
+    logm = headm = None
+    t_end_s = t / 1e9
+    recs = log.json_topics.get("/log") if cfg.use_log else None
+    use_aux = bool(recs)
+    if recs:
+        logm = aiding.log_speed_aids(recs, node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n, rejected)
+    recs = log.json_topics.get("/heading") if cfg.use_heading else None
+    if recs:
+        headm = aiding.heading_aids(recs, node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n)
+    heightm = aiding.height_aids(log.json_topics.get("/depth"), node_t, dt_nom, cfg)
+    h_ref_samples = None
+    if heightm["topic"] == "/depth" and len(heightm["node"]):
+        h_ref_samples = np.interp(np.arange(n_samp), node_n[heightm["node"]], heightm["z"])
+    zupt = np.nonzero(node_t - t0_ns / 1e9 <= cfg.dock_s + 1e-9)[0] if cfg.dock_s > 0 else np.zeros(0, int)
+    sf_prior = None
+    if cfg.estimate_scale_factors:
+        sf_prior = (np.full(3, cfg.gyro_sf_sigma_ppm * PPM), np.full(3, cfg.accel_sf_sigma_ppm * PPM))
+    level_sig, head_sig = cfg.init_level_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
+    vel_sig = cfg.init_vel_sigma_mps
+    if x0.get("motion_start"):
+        level_sig, head_sig, vel_sig = max(level_sig, 3.0 * DEG), max(head_sig, 15.0 * DEG), max(vel_sig, 2.0)
+    if "heading_sigma_deg" in x0:
+        # a gyrocompass start is as good as the gyros: heading eps / (Omega cos lat), level bias / g
+        eps = float(np.sqrt(np.max((gyr_proc.H**2) @ gyr_proc.prior_sigma()**2)))
+        head_sig = max(head_sig, float(np.hypot(x0["heading_sigma_deg"] * DEG,
+                                                eps / (OMEGA_IE_RADPS * max(np.cos(x0["lat_rad"]), 0.05)))))
+        level_sig = max(level_sig, float(np.sqrt(np.max((acc_proc.H**2) @ acc_proc.prior_sigma()**2))) / 9.8)
+        x0["prior_heading_sigma_deg"] = head_sig / DEG
+    prior = np.r_[np.full(2, level_sig), head_sig,
+                  np.full(3, cfg.init_pos_sigma_m), np.full(3, vel_sig)]
+    return Prepared(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
+                    prior, gaps, rejected, warnings, cfg, t, dth, dvv, dt_nom, n_thinned, pre_whiten, mean_input,
+                    sf_prior, C_sb, h_ref_samples, sample_rep)
+
+
+def dead_reckon(p: Prepared, L: "Layout", C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
+                 k0: int, k1: int, aids: tuple = ()) -> tuple[NDArray, NDArray, NDArray]:
+    """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
+    ([accel, gyro] bias, m/s^2 and rad/s) and the scale factors in ``aux0`` removed: the node
+    states ``C, r, v`` of nodes ``k0 .. k1`` (numba kernel, no resets). For each aid dict in
+    ``aids``, the offsets ``dC``, ``dv`` of its samples in this span from their nodes are filled
+    in (in place)."""
+    a, b_node = int(p.node_n[k0]), int(p.node_n[k1])
+    # run on past the last node far enough to reach the aids attached to it
+    b = b_node
+    for aid in aids:
+        if aid is not None:
+            m = aid["node"] == k1
+            if m.any():
+                b = max(b, int(aid["sample"][m].max()) + 1)
+    dt = p.dt_nom_s
+    C = np.empty((k1 - k0 + 1, 3, 3))
+    r = np.empty((k1 - k0 + 1, 3))
+    v = np.empty((k1 - k0 + 1, 3))
+    C[0], r[0], v[0] = C0, r0, v0
+    if b_node <= a:
+        C[1:], r[1:], v[1:] = C0, r0, v0
+        return C, r, v
+    rep = p.sample_rep[a:b]
+    gap = bool((rep > 1).any())
+    dth, dvv = p.dth_rad[a:b], p.dv_mps[a:b]
+    h_ref = (p.h_ref_samples[a:b] if p.h_ref_samples is not None else np.zeros(b - a)) + aux0[L.hs]
+    if gap:
+        # a sample that bridges a gap is integrated as that many nominal samples
+        dth = np.repeat(dth / rep[:, None], rep, axis=0)
+        dvv = np.repeat(dvv / rep[:, None], rep, axis=0)
+        h_ref = np.repeat(h_ref, rep)
+    dth = dth - b6[3:6] * dt
+    dvv = dvv - b6[0:3] * dt
+    if L.sf is not None:
+        dvv = dvv / (1.0 + aux0[L.sf_a_cols])
+        dth = dth / (1.0 + aux0[L.sf_g_cols])
+    gains = np.array(strapdown.HeightAiding().gains())
+    x = strapdown.initial_state(r0, v0, C0)
+    e3, e33 = np.zeros((0, 3)), np.zeros((0, 3, 3))
+    _, R, V, Cs, _ = strapdown.run_kernel(x, dth, dvv, dt, h_ref, gains, np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
+                                          1e30, 1, 1, e3, False, False, 0.0, 0.0, np.zeros(0, np.int64), e3, e33,
+                                          np.zeros(4))
+    end_of = np.cumsum(rep) - 1 if gap else np.arange(b - a)
+    ii = end_of[p.node_n[k0 + 1:k1 + 1] - 1 - a]
+    C[1:], r[1:], v[1:] = Cs[ii], R[ii], V[ii]
+    for aid in aids:
+        if aid is None:
+            continue
+        m = (aid["sample"] >= a) & (aid["sample"] < b) & (aid["node"] >= k0) & (aid["node"] <= k1)
+        if m.any():
+            q = end_of[aid["sample"][m] - a]
+            kn = aid["node"][m] - k0
+            aid["dC"][m] = np.swapaxes(C[kn], -1, -2) @ Cs[q]
+            # the velocity change, split into the specific-force part (which turns with the node's
+            # attitude) and gravity and Coriolis over the time to the node
+            tau = (p.imu_t_ns[aid["sample"][m]] / 1e9 - p.node_t[aid["node"][m]])[:, None]
+            w = (frames.gravity_ecef(r[kn]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[kn])) * tau
+            aid["w"][m] = w
+            aid["u"][m] = np.einsum("nji,nj->ni", C[kn], V[q] - v[kn] - w)
+    return C, r, v
+
+
+def segment_ends(p: Prepared, min_s: float, max_s: float) -> NDArray:
+    """For every node ``k0``: the last node of a forward-filter segment that starts there, the
+    first fix node at least ``min_s`` later, or the node ``max_s`` later."""
+    N = len(p.node_t)
+    t = p.node_t
+    k_max = np.clip(np.searchsorted(t, t + max_s + 1e-9, side="right") - 1, np.arange(N) + 1, N - 1)
+    is_fix = np.zeros(N, bool)
+    if len(p.fixes["node"]):
+        is_fix[p.fixes["node"]] = True
+    fix_nodes = np.nonzero(is_fix)[0]
+    if len(fix_nodes) == 0:
+        return k_max
+    k_min = np.searchsorted(t, t + min_s - 1e-9, side="left")
+    j = np.searchsorted(fix_nodes, np.maximum(k_min, np.arange(N) + 1))
+    nxt = np.where(j < len(fix_nodes), fix_nodes[np.minimum(j, len(fix_nodes) - 1)], N - 1)
+    return np.minimum(nxt, k_max)
+
+
+def forward_filter(p: Prepared, L: "Layout", cfg: SmootherConfig) -> dict:
+    """A forward Kalman filter over the smoother's own factors: the starting point of the
+    optimisation and the statistical test of every fix.
+
+    The voyage is cut into segments that end at fixes (at least ``FILTER_MIN_SEGMENT_S`` long, at
+    most ``FILTER_MAX_SEGMENT_S``). In each, the raw increments are dead-reckoned from the filtered
+    state at its start, with the estimated IMU errors removed; the between-node factors and the
+    measurement rows are linearised about that track, and a Kalman filter in the solver's scaled
+    coordinates runs through the nodes (prediction ``dx_j = -A_j^-1 (A_i dx_i + b)``, covariance
+    ``A_j^-1 (A_i P A_i^T + I) A_j^-T``, updates with the whitened rows). Each fix is tested
+    before it is used: its horizontal innovation against the 2-dof chi-square quantile at
+    ``reject_probability`` and, separately, its vertical one against the 1-dof quantile, so an
+    inconsistent altitude never costs the fix its horizontal position. The next segment starts
+    from the corrected state, so the track follows the fixes however far free dead reckoning
+    would drift (a tactical-grade IMU, hundreds of kilometres in an hour).
+
+    Returns
+    -------
+    dict with ``x`` (a :class:`State` at every node: the filtered estimates), ``fix_h_ok``,
+    ``fix_v_ok`` (per fix), ``fix_chi2_h``, ``fix_chi2_v`` (the innovation statistics).
+    """
+    from scipy.stats import chi2
+
+    N, D, s = len(p.node_t), L.D, L.scale
+    fx = p.fixes
+    nf = len(fx["node"])
+    ok_h, ok_v = np.ones(nf, bool), np.ones(nf, bool)
+    c2h, c2v = np.full(nf, np.nan), np.full(nf, np.nan)
+    thr_h, thr_v = chi2.ppf(cfg.reject_probability, 2), chi2.ppf(cfg.reject_probability, 1)
+    C = np.zeros((N, 3, 3))
+    r = np.zeros((N, 3))
+    v = np.zeros((N, 3))
+    z = np.zeros((N, L.nz))
+    aux = np.zeros((N, L.n_aux))
+    ones = {"fix": np.ones(nf), "head": np.ones(len(p.headm["node"])) if p.headm else np.zeros(0),
+            "log": np.ones(len(p.logm["node"])) if p.logm else np.zeros(0)}
+    # the prior of the first node, in scaled coordinates
+    x0 = State(p.x0["C"][None], p.x0["r"][None], p.x0["v"][None], np.zeros((1, L.nz)), np.zeros((1, L.n_aux)))
+    _, _, (A0,), b0 = prior_block(p, L, x0)
+    A0s = A0[0] * s[None, :]
+    Pk = np.linalg.inv(A0s.T @ A0s)
+    Ck, rk, vk, zk, auxk = p.x0["C"], p.x0["r"], p.x0["v"], np.zeros(L.nz), np.zeros(L.n_aux)
+    all_fix = np.ones(nf, bool)
+    streak = 0
+    reinit: list[int] = []
+    ends = segment_ends(p, FILTER_MIN_SEGMENT_S, FILTER_MAX_SEGMENT_S)
+    att_lim = (FILTER_RELINEARISE_ATT_RAD / s[0]) ** 2
+    k0, seg = 0, 0
+    while k0 < N - 1:
+        k1 = int(ends[k0])
+        b6 = L.H_b @ zk
+        Cs, rs, vs = dead_reckon(p, L, Ck, rk, vk, b6, auxk, k0, k1, (p.headm, p.logm))
+        n = k1 - k0 + 1
+        xs = State(Cs, rs, vs, np.repeat(zk[None], n, 0), np.repeat(auxk[None], n, 0))
+        blocks = residual_blocks(p, L, xs, ones["fix"], ones["head"], ones["log"], all_fix, k0, k1 + 1, bhi=k1, xoff=k0,
+                         with_prior=False)
+        meas: dict[int, list] = {}
+        fix_rows = np.nonzero((fx["node"] >= k0) & (fx["node"] <= k1))[0] if nf else np.zeros(0, int)
+        between = None
+        for kind, keys, As, bb in blocks:
+            if kind == "between":
+                between = (As[0] * s[None, None, :], As[1] * s[None, None, :], bb)
+                continue
+            for q in range(len(keys)):
+                kk = int(keys[q, 0])
+                if kk == k0 and seg > 0:
+                    continue  # used at the end of the previous segment
+                fi = int(fix_rows[q]) if kind == "fix" else -1
+                meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+        dx = np.zeros(D)
+        P = Pk
+        est = np.zeros((n, D))
+        for j in range(n):
+            k = k0 + j
+            if j > 0:
+                Ai, Aj, bb = between[0][j - 1], between[1][j - 1], between[2][j - 1]
+                Ainv = np.linalg.inv(Aj)
+                dx = -Ainv @ (Ai @ dx + bb)
+                T = Ainv @ Ai
+                P = T @ P @ T.T + Ainv @ Ainv.T
+            node_meas = meas.get(k, [])
+            aids = [m for m in node_meas if m[0] != "fix"]
+            if aids:
+                # the aids at this node, as one iterated update (relinearised at the corrected
+                # state while the attitude correction is large: a start after a gap is degrees off)
+                dx_pred, P_pred = dx, P
+                H = np.vstack([m[1] for m in aids])
+                bb = np.concatenate([m[2] for m in aids])
+                for it in range(FILTER_IEKF_ITERATIONS):
+                    nu = -(bb + H @ (dx_pred - dx)) if it else -(bb + H @ dx_pred)
+                    S = H @ P_pred @ H.T + np.eye(len(bb))
+                    K = np.linalg.solve(S, H @ P_pred).T
+                    dx_new = dx_pred + K @ nu
+                    moved = float(np.max(np.abs((dx_new - dx)[0:3])) * s[0])
+                    dx = dx_new
+                    if moved < 1e-4 or it == FILTER_IEKF_ITERATIONS - 1:
+                        break
+                    xn = xs.sub(j, j + 1).retract((dx * s)[None], L)
+                    blk = residual_blocks(p, L, xn, ones["fix"], ones["head"], ones["log"], all_fix, k, k + 1, bhi=k, xoff=k,
+                                  with_prior=False)
+                    rows = [(As[0][q] * s[None, :], bq[q]) for kind, keys, As, bq in blk if kind != "fix"
+                            for q in range(len(keys))]
+                    H = np.vstack([r_[0] for r_ in rows])
+                    bb = np.concatenate([r_[1] for r_ in rows])
+                IKH = np.eye(D) - K @ H
+                P = IKH @ P_pred @ IKH.T + K @ K.T
+            for kind, H, bb, fi in [m for m in node_meas if m[0] == "fix"]:
+                nu = -(bb + H @ dx)
+                S = H @ P @ H.T + np.eye(3)
+                # rows 0, 1 are the horizontal residual alone (lower-triangular whitening)
+                ch = float(nu[:2] @ np.linalg.solve(S[:2, :2], nu[:2]))
+                cv = float(nu[2] ** 2 / S[2, 2])
+                c2h[fi], c2v[fi] = ch, cv
+                ok_h[fi] = ch <= thr_h
+                if not ok_h[fi]:
+                    streak += 1
+                    if streak >= 2:
+                        # two fixes in a row refuse the filter: the filter, not the fixes, is
+                        # wrong. Inflate its covariance until this fix fits, and go on from it.
+                        P = P * (ch / thr_h)
+                        S = H @ P @ H.T + np.eye(3)
+                        ok_h[fi] = True
+                        reinit.append(fi)
+                else:
+                    streak = 0
+                if cfg.coarse_gate_m:
+                    Lc = np.linalg.cholesky(fmeas.ENU_TO_NED @ fx["cov"][fi] @ fmeas.ENU_TO_NED)
+                    ok_h[fi] &= float(np.hypot(*(Lc @ nu)[:2])) <= cfg.coarse_gate_m
+                ok_v[fi] = cv <= thr_v and bool(fx["use_v"][fi])
+                rows = np.nonzero([ok_h[fi], ok_h[fi], ok_h[fi] and ok_v[fi]])[0]
+                if len(rows) == 0:
+                    continue
+                Hm, bm = H[rows], bb[rows]
+                nu = -(bm + Hm @ dx)
+                S = Hm @ P @ Hm.T + np.eye(len(rows))
+                K = np.linalg.solve(S, Hm @ P).T
+                dx = dx + K @ nu
+                IKH = np.eye(D) - K @ Hm
+                P = IKH @ P @ IKH.T + K @ K.T
+            est[j] = dx
+            if 0 < j < n - 1 and np.max(np.abs(dx[0:3])) ** 2 > att_lim:
+                # the attitude has moved too far from the dead-reckoned track (after a gap, from a
+                # poor start) for the linearisation to hold: restart the dead reckoning from here
+                k1, n = k, j + 1
+                xs, est = xs.sub(0, n), est[:n]
+                break
+        xc = xs.retract(est * s[None, :], L)
+        sl = slice(k0, k1 + 1)
+        C[sl], r[sl], v[sl], z[sl], aux[sl] = xc.C, xc.r, xc.v, xc.z, xc.aux
+        Ck, rk, vk, zk, auxk = xc.C[-1], xc.r[-1], xc.v[-1], xc.z[-1], xc.aux[-1]
+        Pk = 0.5 * (P + P.T)
+        k0, seg = k1, seg + 1
+    if N == 1:
+        C[0], r[0], v[0] = p.x0["C"], p.x0["r"], p.x0["v"]
+    return {"x": State(C, r, v, z, aux), "fix_h_ok": ok_h, "fix_v_ok": ok_v, "fix_chi2_h": c2h, "fix_chi2_v": c2v,
+            "reinitialised_at": reinit}
+
+# ----------------------------------------------------------------------------- the graph
+class Layout:
+    """Where each unknown sits in a node's tangent vector, and its natural scale.
+
+    ``[dtheta (3), dr_e (3), dv_e (3) | accel bias state | gyro bias state | aux]``, where ``aux``
+    holds random-walk states: ``[c_e (3), k_log]`` when a log is used, then the sea-surface height
+    above the ellipsoid ``h_sea`` (m), then the scale-factor errors ``[gyro (3), accel (3)]``
+    (dimensionless) when they are estimated.
+    """
+
+    def __init__(self, p: Prepared) -> None:
+        self.ma, self.mg = p.acc_proc.dim, p.gyr_proc.dim
+        self.za = slice(9, 9 + self.ma)
+        self.zg = slice(9 + self.ma, 9 + self.ma + self.mg)
+        self.nz = self.ma + self.mg
+        cfg = p.cfg
+        names, scale, prior, rw = [], [], [], []
+        if p.use_aux:
+            names += ["current_x", "current_y", "current_z", "log_scale"]
+            scale += [1e-2, 1e-2, 1e-2, 1e-4]
+            prior += [cfg.current_sigma_mps] * 3 + [cfg.log_scale_sigma_ppm * PPM]
+            rw += [cfg.current_rw_mps_rth / 60.0] * 3 + [LOG_SCALE_RW_RTS]
+        self.log_cols = slice(0, 4) if p.use_aux else None
+        self.hs = len(names)
+        names.append("sea_surface_height")
+        scale.append(1.0)
+        prior.append(cfg.sea_surface_sigma_m)
+        rw.append(cfg.sea_surface_rw_m_rth / 60.0)
+        self.sf = None
+        if p.sf_prior is not None:
+            g, a = p.sf_prior
+            c = len(names)
+            self.sf = slice(9 + self.nz + c, 9 + self.nz + c + 6)
+            self.sf_g_cols, self.sf_a_cols = slice(c, c + 3), slice(c + 3, c + 6)
+            names += [f"gyro_sf_{c}" for c in "xyz"] + [f"accel_sf_{c}" for c in "xyz"]
+            scale += [1e-6] * 6
+            prior += list(g) + list(a)
+            rw += [max(q * SF_RW_FRACTION, 1e-15) for q in list(g) + list(a)]
+        self.aux_names = names
+        self.n_aux = len(names)
+        self.aux = slice(9 + self.nz, 9 + self.nz + self.n_aux)
+        self.aux_prior_sigma = np.array(prior, float)
+        self.aux_rw_rts = np.array(rw, float)
+        self.D = 9 + self.nz + self.n_aux
+        sc = np.ones(self.D)
+        sc[0:3], sc[3:6], sc[6:9] = 1e-5, 1.0, 1e-2
+        sc[self.za] = 1e-5
+        sc[self.zg] = 1e-8
+        sc[self.aux] = scale
+        self.scale = sc
+        self.H_b = np.zeros((6, self.nz))  # bias [accel, gyro] from z
+        self.H_b[0:3, 0:self.ma] = p.acc_proc.H
+        self.H_b[3:6, self.ma:] = p.gyr_proc.H
+
+
+@dataclass
+class State:
+    C: NDArray
+    r: NDArray
+    v: NDArray
+    z: NDArray
+    aux: NDArray
+
+    def retract(self, d: NDArray, L: Layout) -> State:
+        return State(self.C @ exp_so3(d[:, 0:3]), self.r + d[:, 3:6], self.v + d[:, 6:9],
+                      self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux])
+
+    def retract_range(self, d: NDArray, L: Layout, lo: int) -> State:
+        """A copy with the steps ``d`` (for nodes ``lo, lo + 1, ...``) applied."""
+        hi = lo + len(d)
+        part = self.sub(lo, hi).retract(d, L)
+        out = State(self.C.copy(), self.r.copy(), self.v.copy(), self.z.copy(), self.aux.copy())
+        out.C[lo:hi], out.r[lo:hi], out.v[lo:hi], out.z[lo:hi], out.aux[lo:hi] = part.C, part.r, part.v, part.z, part.aux
+        return out
+
+    def sub(self, a: int, b: int) -> State:
+        return State(self.C[a:b], self.r[a:b], self.v[a:b], self.z[a:b], self.aux[a:b])
+
+
+class _ShiftedArray:
+    def __init__(self, a: NDArray, off: int) -> None:
+        self.a, self.off = a, off
+
+    def __getitem__(self, idx):
+        if isinstance(idx, tuple):
+            return self.a[(np.asarray(idx[0]) - self.off,) + idx[1:]]
+        return self.a[np.asarray(idx) - self.off]
+
+
+class _Shifted:
+    """A view of a state that holds nodes ``off, off + 1, ...`` indexed by global node number."""
+
+    def __init__(self, x: State, off: int) -> None:
+        for name in ("C", "r", "v", "z", "aux"):
+            setattr(self, name, _ShiftedArray(getattr(x, name), off))
+
+
+def prior_block(p: Prepared, L: Layout, x: State):
+    """The prior of the first node: attitude (level and heading, in the level frame), position,
+    velocity about the initial state; the bias and auxiliary states about zero."""
+    d = np.zeros(L.D)
+    d[0:3] = log_so3(p.x0["C"].T @ x.C[0])
+    d[3:6] = x.r[0] - p.x0["r"]
+    d[6:9] = x.v[0] - p.x0["v"]
+    d[9:9 + L.nz] = x.z[0]
+    d[L.aux] = x.aux[0]
+    lat, lon, _ = frames.lla_from_ecef(p.x0["r"])
+    C_nb = frames.C_en(lat, lon).T @ p.x0["C"]
+    sig = np.ones(L.D)
+    sig[0:9] = p.prior_sigma_nav
+    sig[9:9 + L.ma] = p.acc_proc.prior_sigma()
+    sig[9 + L.ma:9 + L.nz] = p.gyr_proc.prior_sigma()
+    sig[L.aux] = L.aux_prior_sigma
+    A = np.diag(1.0 / sig)
+    # rotation prior expressed in the nav frame: phi_n = C_nb dtheta_b
+    A[0:3, 0:3] = np.diag(1.0 / p.prior_sigma_nav[0:3]) @ C_nb
+    return ("prior", np.array([[0]]), [A[None]], (A @ d)[None])
+
+
+def body_attitude(p: Prepared, x: State, k: NDArray) -> NDArray:
+    """Hull attitude C_eb at nodes ``k`` (the state holds the IMU's; a rotating IMU turns)."""
+    return x.C[k] if p.C_sb is None else x.C[k] @ p.C_sb[k]
+
+
+def to_state_tangent(p: Prepared, J: NDArray, k: NDArray) -> NDArray:
+    """Jacobian columns for the hull attitude -> for the IMU attitude state (in place)."""
+    if p.C_sb is not None:
+        J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(p.C_sb[k], -1, -2)
+    return J
+
+
+def effective_bias(p: Prepared, L: Layout, x: State, i: NDArray):
+    """Per factor: the IMU error seen as a bias, [accel, gyro] (m/s^2, rad/s), and its Jacobians
+    with respect to the scale-factor states (the factor's mean input times the error)."""
+    b6 = x.z[i] @ L.H_b.T
+    if L.sf is None:
+        return b6, None
+    f_mean, w_mean = p.mean_input[i, 0:3], p.mean_input[i, 3:6]
+    sf = x.aux[i]
+    b6 = b6 + np.hstack([f_mean * sf[:, L.sf_a_cols], w_mean * sf[:, L.sf_g_cols]])
+    dsf = np.zeros((len(i), 6, 6))
+    dsf[:, 3 + np.arange(3), np.arange(3)] = w_mean  # gyro SF first in the aux block
+    dsf[:, np.arange(3), 3 + np.arange(3)] = f_mean
+    return b6, dsf
+
+
+def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
+            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None, bhi: int | None = None,
+            xoff: int = 0, with_prior: bool = True):
+    """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
+    factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
+    ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
+    (n, rows, D), b (n, rows). ``x`` holds every node, or the nodes from ``xoff`` on."""
+    N = len(p.node_t) if hi is None else hi
+    if xoff:
+        x = _Shifted(x, xoff)
+    out = []
+    i = np.arange(lo, N - 1 if bhi is None else bhi)
+    if len(i):
+        pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
+                                 p.pre.cov[i], p.pre.bias_hat)
+        b6, dsf = effective_bias(p, L, x, i)
+        res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
+        W = p.pre_whiten[i]
+        n = len(i)
+        R_ = L.D
+        Ai = np.zeros((n, R_, L.D))
+        Aj = np.zeros((n, R_, L.D))
+        bb = np.zeros((n, R_))
+        WJb = W @ Jb
+        Ai[:, 0:9, 0:9] = W @ Ji
+        Ai[:, 0:9, 9:9 + L.nz] = WJb @ L.H_b
+        if dsf is not None:
+            Ai[:, 0:9, L.sf] = WJb @ dsf
+        Aj[:, 0:9, 0:9] = W @ Jj
+        bb[:, 0:9] = np.einsum("nij,nj->ni", W, res)
+        dt = pre.dt_s
+        za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
+        za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
+        ra, dia, dja = fbias.bias_residuals(p.acc_proc, za_i, za_j, dt)
+        rg, dig, djg = fbias.bias_residuals(p.gyr_proc, zg_i, zg_j, dt)
+        idx = np.arange(L.nz)
+        Ai[:, 9 + idx, 9 + idx] = np.hstack([dia, dig])
+        Aj[:, 9 + idx, 9 + idx] = np.hstack([dja, djg])
+        bb[:, 9:9 + L.nz] = np.hstack([ra, rg])
+        # the auxiliary states: random walks
+        sq = L.aux_rw_rts[None, :] * np.sqrt(dt)[:, None]
+        r0 = 9 + L.nz
+        ax = np.arange(L.n_aux)
+        Ai[:, r0 + ax, L.aux.start + ax] = -1.0 / sq
+        Aj[:, r0 + ax, L.aux.start + ax] = 1.0 / sq
+        bb[:, r0:] = (x.aux[i + 1] - x.aux[i]) / sq
+        out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
+    nodes = np.arange(lo, N)
+    # prior on the first node (batch) or the marginal from the fixed-lag window
+    if lo == 0 and prior is None and with_prior:
+        out.append(prior_block(p, L, x))
+    elif prior is not None and with_prior:
+        out.append(prior(x))
+    # height: sea level (the sea-surface state) or minus a depth-gauge depth
+    hm = p.heightm
+    m = (hm["node"] >= lo) & (hm["node"] < N)
+    if m.any():
+        k = hm["node"][m]
+        res, J = fmeas.height(x.r[k] - 0.0, hm["z"][m] + x.aux[k][:, L.hs], hm["sigma"][m])
+        A = _pad(J, L, 0)
+        A[:, 0, L.aux.start + L.hs] = -1.0 / hm["sigma"][m]
+        out.append(("height", k[:, None], [A], res))
+    # fixes (the vertical row only where the fix's altitude is used)
+    fx = p.fixes
+    m = (fx["node"] >= lo) & (fx["node"] < N) & fix_active if len(fx["node"]) else np.zeros(0, bool)
+    if m.any():
+        k = fx["node"][m]
+        res, J = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
+                                    np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
+        J = to_state_tangent(p, J, k)
+        w = np.sqrt(fix_w[m])[:, None] * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
+        out.append(("fix", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+    hd = p.headm
+    if hd is not None:
+        m = (hd["node"] >= lo) & (hd["node"] < N)
+        if m.any():
+            k = hd["node"][m]
+            C_use, _, M, _ = aid_attitude(p, x, hd, m)
+            res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
+            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2)
+            w = np.sqrt(head_w[m])[:, None]
+            out.append(("heading", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+    lg = p.logm
+    if lg is not None:
+        m = (lg["node"] >= lo) & (lg["node"] < N)
+        if m.any():
+            k = lg["node"][m]
+            C_use, v_use, M, dv_dth = aid_attitude(p, x, lg, m)
+            res, J, Ja = fmeas.log_speed(C_use, v_use, x.aux[k][:, L.log_cols], lg["z"][m], lg["sigma"][m],
+                                         lg["axis"][m], lg["through_water"])
+            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2) + J[:, :, 6:9] @ dv_dth
+            A = _pad(J, L, 0)
+            A[:, :, L.aux.start:L.aux.start + 4] = Ja
+            w = np.sqrt(log_w[m])[:, None]
+            out.append(("log", k[:, None], [A * w[:, :, None]], res * w))
+    if p.use_aux:
+        lat, lon, _ = frames.lla_from_ecef(x.r[nodes])
+        up = frames.up_ecef(lat, lon)
+        res = (np.sum(up * x.aux[nodes][:, 0:3], axis=1) / 1e-3)[:, None]
+        A = np.zeros((len(nodes), 1, L.D))
+        A[:, 0, L.aux.start:L.aux.start + 3] = up / 1e-3
+        out.append(("current_level", nodes[:, None], [A], res))
+    z = p.zupt_nodes[(p.zupt_nodes >= lo) & (p.zupt_nodes < N)]
+    if len(z):
+        res, J = fmeas.zero_velocity(x.v[z], p.cfg.zupt_sigma_mps)
+        out.append(("zupt", z[:, None], [_pad(J, L, 0)], res))
+    return out
+
+
+def _pad(J: NDArray, L: Layout, col: int) -> NDArray:
+    A = np.zeros((J.shape[0], J.shape[1], L.D))
+    A[:, :, col:col + J.shape[2]] = J
+    return A
+
+def measurement_norms(p: Prepared, x: State, kind: str, m: NDArray) -> NDArray:
+    """Unweighted whitened residual norms of the selected fixes, heading or log measurements."""
+    if kind == "fix":
+        fx = p.fixes
+        k = fx["node"][m]
+        res, _ = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
+                                    np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
+        res = res * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
+    elif kind == "heading":
+        hd = p.headm
+        k = hd["node"][m]
+        C_use, _, _, _ = aid_attitude(p, x, hd, m)
+        res, _ = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
+    else:
+        lg = p.logm
+        k = lg["node"][m]
+        C_use, v_use, _, _ = aid_attitude(p, x, lg, m)
+        res, _, _ = fmeas.log_speed(C_use, v_use, x.aux[k][:, 0:4], lg["z"][m], lg["sigma"][m], lg["axis"][m],
+                                    lg["through_water"])
+    return np.linalg.norm(res, axis=1)
+
+
+class Weights:
+    """Robust (IRLS) weights of the fixes, heading and log measurements."""
+
+    def __init__(self, p: Prepared) -> None:
+        self.fix = np.ones(len(p.fixes["node"]))
+        self.head = np.ones(len(p.headm["node"])) if p.headm else np.zeros(0)
+        self.log = np.ones(len(p.logm["node"])) if p.logm else np.zeros(0)
+
+    def update(self, p: Prepared, L: Layout, x: State, cfg: SmootherConfig, lo: int = 0, hi: int | None = None) -> None:
+        """Recompute the weights of the measurements on nodes ``[lo, hi)`` from their unweighted
+        whitened residuals."""
+        hi = len(p.node_t) if hi is None else hi
+        for kind, arr, nodes in (("fix", self.fix, p.fixes["node"]),
+                                 ("heading", self.head, p.headm["node"] if p.headm else None),
+                                 ("log", self.log, p.logm["node"] if p.logm else None)):
+            if nodes is None or len(nodes) == 0:
+                continue
+            m = (nodes >= lo) & (nodes < hi)
+            if not m.any():
+                continue
+            u = measurement_norms(p, x, kind, m)
+            arr[m] = frobust.weights(u, cfg.robust, cfg.robust_k)
+
+def start_state(p: Prepared, cfg: SmootherConfig, L: Layout):
+    """The forward filter's estimates (the starting point) and the fixes that pass its test.
+
+    A fix whose vertical innovation fails the test keeps its horizontal rows: its vertical row is
+    switched off (``p.fixes["use_v"]``) and the summary says so."""
+    f = forward_filter(p, L, cfg)
+    fix_active = f["fix_h_ok"].copy()
+    if len(p.fixes["node"]):
+        p.fixes["vertical_refused"] = (p.fixes["use_v"] > 0) & ~f["fix_v_ok"]
+        p.fixes["use_v"] = p.fixes["use_v"] * f["fix_v_ok"]
+        p.fixes["gate_chi2_h"], p.fixes["gate_chi2_v"] = f["fix_chi2_h"], f["fix_chi2_v"]
+    stats = {"iterations": 0, "build_s": 0.0, "graph_s": 0.0, "solve_s": 0.0, "cost": np.nan, "warnings": [],
+             "gate_refused": ~fix_active}
+    return f["x"], fix_active, stats
+
+
+
+# ----------------------------------------------------------------------------- the solver's problem
+class RawImuProblem:
+    """The raw-IMU smoothing problem as the solver sees it (:class:`.solver.Problem`).
+
+    Parameters
+    ----------
+    p : Prepared, from :func:`prepare`.
+    layout : Layout, optional (built from ``p`` when not given).
+
+    Attributes
+    ----------
+    p, L, cfg : the prepared data, the state layout and the settings.
+    space : :class:`.solver.Space`, ``D = L.D`` node states at ``L.scale``, no static variable.
+    n_nodes : int
+    weights : Weights, the robust (IRLS) weights of the fixes, heading and log measurements.
+    fix_active : (n_fixes,) bool, the fixes that take part (set per optimisation stage).
+    """
+
+    def __init__(self, p: Prepared, layout: Layout | None = None) -> None:
+        self.p = p
+        self.L = Layout(p) if layout is None else layout
+        self.cfg = p.cfg
+        self.space = solver.Space(self.L.D, self.L.scale)
+        self.n_nodes = len(p.node_t)
+        self.weights = Weights(p)
+        self.fix_active = np.ones(len(p.fixes["node"]), bool)
+
+    def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
+        """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
+        weights and active fixes."""
+        w = self.weights
+        return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
+
+    def retract(self, x: State, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> State:
+        """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``) applied."""
+        return x.retract_range(d_nodes, self.L, lo)
+
+    def update_weights(self, x: State, lo: int, hi: int) -> None:
+        """Robust weights of the measurements of nodes ``[lo, hi)`` from their residuals at ``x``."""
+        self.weights.update(self.p, self.L, x, self.cfg, lo, hi)
+
+    def local(self, x: State, k: int, x_lin: State) -> tuple[NDArray, None]:
+        """``x (-) x_lin`` at node ``k``: rotation (body axes, rad), position, velocity, bias and
+        auxiliary states (natural units)."""
+        L = self.L
+        d = np.zeros(L.D)
+        d[0:3] = log_so3(x_lin.C[k].T @ x.C[k])
+        d[3:6] = x.r[k] - x_lin.r[k]
+        d[6:9] = x.v[k] - x_lin.v[k]
+        d[L.za.start:L.zg.stop] = x.z[k] - x_lin.z[k]
+        if L.aux.stop > L.aux.start:
+            d[L.aux] = x.aux[k] - x_lin.aux[k]
+        return d, None
+
+    # for the Solution and for factors.custom
+    def body_attitude(self, x: State, k: NDArray) -> NDArray:
+        """Hull attitude C_eb at nodes ``k`` (:func:`body_attitude`)."""
+        return body_attitude(self.p, x, k)
+
+    def measurement_norms(self, x: State, kind: str, m: NDArray) -> NDArray:
+        """Unweighted whitened residual norms of the selected measurements (:func:`measurement_norms`)."""
+        return measurement_norms(self.p, x, kind, m)
+
+    def fit_status(self, x: State, rejected: dict[str, NDArray]) -> dict:
+        """:func:`.solution.fit_status` of every factor at ``x``, unweighted, the measurements
+        flagged in ``rejected`` (``{"fix" | "heading" | "log": (n,) bool}``) left out."""
+        from .solution import fit_status
+
+        p = self.p
+        nf = len(p.fixes["node"])
+        w = {"fix": 1.0 - rejected.get("fix", np.zeros(nf, bool)),
+             "heading": 1.0 - rejected.get("heading", np.zeros(len(p.headm["node"]) if p.headm else 0, bool)),
+             "log": 1.0 - rejected.get("log", np.zeros(len(p.logm["node"]) if p.logm else 0, bool))}
+        blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
+        counts = {}
+        for kind, _, _, b in blocks:
+            if kind == "fix":
+                live = w["fix"] > 0
+                counts[kind] = (int(live.sum()), int(np.sum((2 + p.fixes["use_v"])[live])))
+            elif kind in ("heading", "log"):
+                n = int(np.sum(w[kind] > 0))
+                counts[kind] = (n, n * b.shape[1])
+        topic_of = None
+        if p.heightm["topic"] == "/depth":
+            from .solution import TOPIC_OF
+
+            topic_of = dict(TOPIC_OF, height="/depth")
+        return fit_status(blocks, counts, topic_of)
+
+    def interval_blocks(self, x_local: State, k: int) -> list:
+        """The rows of node interval ``k -> k + 1`` alone: its between factor and the
+        measurements of node ``k`` (and of node ``k + 1`` for the last interval), no prior;
+        ``x_local`` holds nodes ``k`` and ``k + 1`` only (for :mod:`factors.custom`)."""
+        w = self.weights
+        hi = k + 2 if k == self.n_nodes - 2 else k + 1
+        return residual_blocks(self.p, self.L, x_local, w.fix, w.head, w.log, self.fix_active, k, hi, None,
+                               bhi=k + 1, xoff=k)
+
+    def retract_local(self, x: State, d: NDArray, k0: int) -> State:
+        """The nodes ``k0 .. k0 + len(d) - 1`` of ``x`` moved by the steps ``d`` (natural units)."""
+        return x.sub(k0, k0 + len(d)).retract(d, self.L)
+
+
+# ----------------------------------------------------------------------------- running it
+def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: float, read_s: float = 0.0) -> Solution:
+    """Smooth a strapdown log's raw increments (``cfg.method``: ``"batch"`` or ``"fixed-lag"``).
+
+    Parameters
+    ----------
+    log : VoyageLog
+    cfg : SmootherConfig, with the IMU noise filled in (:func:`fill_imu_defaults`).
+    noise_src : str, where the IMU noise came from (for the summary).
+    wall0 : float, ``time.perf_counter()`` at the start of the run (for ``runtime_s``).
+    read_s : float, the time spent reading the log, s.
+
+    Returns
+    -------
+    Solution, see :func:`ins_fg.smoother.smooth`.
+    """
+    t_a = time.perf_counter()
+    p = prepare(log, cfg)
+    t_b = time.perf_counter()
+    prob = RawImuProblem(p)
+    x, fix_gate, stats = start_state(p, cfg, prob.L)
+    stats["read_s"] = read_s
+    stats["preintegrate_s"] = t_b - t_a
+    stats["initial_guess_s"] = time.perf_counter() - t_b
+    if cfg.method == "fixed-lag":
+        return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
+    # stage 1: least squares on the fixes that pass the forward filter's test
+    prob.fix_active = fix_gate
+    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats)
+    # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
+    if cfg.robust != "none":
+        prob.fix_active = np.ones(len(p.fixes["node"]), bool)
+        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
+    stats["fix_active"] = prob.fix_active
+    t_c = time.perf_counter()
+    cov = solver.marginals(prob, x).nodes
+    stats["marginals_s"] = time.perf_counter() - t_c
+    sol = make_solution(prob, x, cov, log, stats, noise_src)
+    finish_summary(sol.summary, wall0)
+    return sol
+
+
+def _fixed_lag(prob: RawImuProblem, log: VoyageLog, x: State, fix_gate: NDArray, stats: dict, noise_src: str,
+               wall0: float) -> Solution:
+    """The same factors in a sliding window (:func:`.solver.fixed_lag`): the two stages of the
+    batch run in every window, then its oldest nodes are marginalised."""
+    cfg, p = prob.cfg, prob.p
+    stats["marginals_s"] = 0.0
+    # under a robust kernel every fix takes part; without one, the forward filter's test stands
+    fix_all = np.ones(len(p.fixes["node"]), bool) if cfg.robust != "none" else fix_gate.copy()
+    stats["fix_active"] = fix_all
+
+    def optimise(xw: State, lo: int, hi: int, prior: Any) -> State:
+        prob.fix_active = fix_gate
+        xw = solver.gauss_newton(prob, xw, lo=lo, hi=hi, prior=prior, max_iterations=cfg.max_iterations, stats=stats)
+        prob.fix_active = fix_all
+        if cfg.robust != "none":
+            xw = solver.gauss_newton(prob, xw, lo=lo, hi=hi, prior=prior, robust=True,
+                                     max_iterations=cfg.max_iterations, stats=stats)
+        return xw
+
+    x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats)
+    sol = make_solution(prob, x, marg.nodes, log, stats, noise_src)
+    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info}
+    finish_summary(sol.summary, wall0)
+    return sol
