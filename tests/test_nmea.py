@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from ins_fg.cli import main
 from ins_fg.errors import DeviceMapError, NmeaError
-from ins_fg.io.mcap_log import _iter_records, read_log
+from ins_fg.io.mcap_log import iter_records, read_log
 from ins_fg.io.nmea import SKIP_REASONS, Skip, parse_line, parse_prefix_ns, parse_sentence
 from ins_fg.io.nmea_import import import_nmea, load_devices
 from ins_fg.units import KNOT
@@ -215,7 +215,7 @@ def _write(tmp: Path, name: str, lines: list[str]) -> Path:
 
 def _messages(path: Path) -> list[tuple[str, int, dict]]:
     with open(path, "rb") as f:
-        return [(r[2].topic, r[3].log_time, json.loads(r[3].data)) for r in _iter_records(f) if r[0] == "msg"]
+        return [(r[2].topic, r[3].log_time, json.loads(r[3].data)) for r in iter_records(f) if r[0] == "msg"]
 
 
 @pytest.fixture(scope="module")

@@ -200,20 +200,21 @@ def test_the_gtsam_graph_is_the_blocks(tmp_path):
     error change over a random step equals the blocks' linearised cost change."""
     import gtsam
 
-    import ins_fg.smoother as S
+    from ins_fg.smoothing import raw_imu, solver
 
     path = tmp_path / "aids.mcap"
     simulate(scenario(voyage={"duration_h": 0.3, "route": TURNS[:2], "speed_kn": 15.0}, sea=SEA, ins={"rate_hz": 20.0},
                       gyro={"preset": "nav_rlg"}, accel={"preset": "nav_rlg"}, log={"enabled": True},
                       heading={"enabled": True}, fixes={"interval_h": 10.0 / 3600.0, "sigma_m": 5.0}), path)
     log = read_log(path)
-    cfg, _ = S._fill_imu_defaults(SmootherConfig(), log)
-    p = S.prepare(log, cfg)
-    L = S._Layout(p)
-    x, fa, _ = S.start_state(p, cfg, L)
-    w = S._Weights(p)
-    B = S._blocks(p, L, x, w.fix, w.head, w.log, fa)
-    g = S._graph(B, L)
+    cfg, _ = raw_imu.fill_imu_defaults(SmootherConfig(), log)
+    p = raw_imu.prepare(log, cfg)
+    prob = raw_imu.RawImuProblem(p)
+    L = prob.L
+    x, fa, _ = raw_imu.start_state(p, cfg, L)
+    prob.fix_active = fa
+    B = prob.blocks(x, 0, prob.n_nodes, None)
+    g = solver.graph(B, prob.space, 0, prob.n_nodes)
     rng = np.random.default_rng(1)
     N = len(p.node_t)
     ds = rng.standard_normal((N, L.D))  # scaled step

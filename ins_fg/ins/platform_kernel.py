@@ -40,7 +40,7 @@ import numpy as np
 
 from .. import frames
 from ..earth import A_M, B_M, E2, EP2, OMEGA_IE_RADPS, normal_gravity_mps2
-from .strapdown import _expm, advance_position, ecef_velocity_step
+from .strapdown import expm_matrix, advance_position, ecef_velocity_step
 
 SEMI, GEO = 0, 1
 AZ_NORTH, AZ_FREE, AZ_WANDER = 0, 1, 2
@@ -187,7 +187,7 @@ def _min_rotation(la0, lo0, la1, lo1):
     if sn == 0.0:
         return np.eye(3)
     ang = np.arctan2(sn, a0 * b0 + a1 * b1 + a2 * b2) / sn
-    return _expm(ax0 * ang, ax1 * ang, ax2 * ang)
+    return expm_matrix(ax0 * ang, ax1 * ang, ax2 * ang)
 
 
 @numba.njit(cache=True)
@@ -469,11 +469,11 @@ def run_level(kind, mode, C, P, G0, sv, dv_e, eg, ea, h_ref, gains, kT, dt, k0,
             _advance(P, cf, sf, p0, p1, p2)
         else:
             tm = t0 + 0.5 * dt
-            Gm = _mm(P, _expm(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2]))
-            Am = _mm(C, _expm(0.5 * wcmd[0] * dt, 0.5 * wcmd[1] * dt, 0.5 * wcmd[2] * dt))
+            Gm = _mm(P, expm_matrix(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2]))
+            Am = _mm(C, expm_matrix(0.5 * wcmd[0] * dt, 0.5 * wcmd[1] * dt, 0.5 * wcmd[2] * dt))
             Pm = _rzl(np.cos(Om * tm), np.sin(Om * tm), _mm(Gm, Am))
-            P[:, :] = _mm(P, _expm(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
-            C[:, :] = _mm(C, _expm(wcmd[0] * dt, wcmd[1] * dt, wcmd[2] * dt))
+            P[:, :] = _mm(P, expm_matrix(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
+            C[:, :] = _mm(C, expm_matrix(wcmd[0] * dt, wcmd[1] * dt, wcmd[2] * dt))
             dvp0 = Pm[0, 0] * dv_e[i, 0] + Pm[1, 0] * dv_e[i, 1] + Pm[2, 0] * dv_e[i, 2]
             dvp1 = Pm[0, 1] * dv_e[i, 0] + Pm[1, 1] * dv_e[i, 1] + Pm[2, 1] * dv_e[i, 2]
             dvp2 = Pm[0, 2] * dv_e[i, 0] + Pm[1, 2] * dv_e[i, 1] + Pm[2, 2] * dv_e[i, 2]
@@ -619,8 +619,8 @@ def run_analytic(Cpc, Pi, sv, dv_e, eg, ea, h_ref, gains, dt, k0,
         tm = (k - 0.5) * dt
         cm, sm = np.cos(Om * tm), np.sin(Om * tm)
         # ---- physics: the platform drifts; the accelerometers read platform-axis specific force
-        Pm = _rzl(cm, sm, _mm(Pi, _expm(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2])))
-        Pi[:, :] = _mm(Pi, _expm(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
+        Pm = _rzl(cm, sm, _mm(Pi, expm_matrix(-0.5 * eg[i, 0], -0.5 * eg[i, 1], -0.5 * eg[i, 2])))
+        Pi[:, :] = _mm(Pi, expm_matrix(-eg[i, 0], -eg[i, 1], -eg[i, 2]))
         meas = np.empty(3)
         for j in range(3):
             meas[j] = Pm[0, j] * dv_e[i, 0] + Pm[1, j] * dv_e[i, 1] + Pm[2, j] * dv_e[i, 2] + ea[i, j]
@@ -637,7 +637,7 @@ def run_analytic(Cpc, Pi, sv, dv_e, eg, ea, h_ref, gains, dt, k0,
         if damp_on and have_vref:
             # K2: rotate the platform model by -X^e in ECEF, expressed in inertial axes at t_k
             xi0, xi1 = ck * x0 - sk * x1, sk * x0 + ck * x1
-            Cpc[:, :] = _mm(_expm(-xi0, -xi1, -x2), Cpc)
+            Cpc[:, :] = _mm(expm_matrix(-xi0, -xi1, -x2), Cpc)
         a_corr += k3 * dh * dt
         advance_position(r, v, nv0, nv1, nv2, dh, k1, dt, up0, up1, up2)
         if k % 1000 == 0:

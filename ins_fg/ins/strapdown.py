@@ -88,7 +88,8 @@ def expm_entries(p0, p1, p2):
 
 
 @numba.njit(cache=True)
-def _expm(p0, p1, p2):
+def expm_matrix(p0, p1, p2):
+    """The rotation matrix exp([p]x) of the rotation vector (p0, p1, p2), rad (numba)."""
     E00, E01, E02, E10, E11, E12, E20, E21, E22 = expm_entries(p0, p1, p2)
     E = np.empty((3, 3))
     E[0, 0], E[0, 1], E[0, 2] = E00, E01, E02
@@ -254,11 +255,11 @@ def run_kernel_resets(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_
         nv0, nv1, nv2, dh, up0, up1, up2, x0, x1, x2 = ecef_velocity_step(
             r, v, e0, e1, e2, dt, h_ref[i], k2, a_corr, damp_on and have_vref, vref, K1, K2)
         if damp_on and have_vref:
-            C = _expm(-x0, -x1, -x2) @ C
+            C = expm_matrix(-x0, -x1, -x2) @ C
         a_corr += k3 * dh * dt
         advance_position(r, v, nv0, nv1, nv2, dh, k1, dt, up0, up1, up2)
         # attitude
-        E = _expm(ph0, ph1, ph2)
+        E = expm_matrix(ph0, ph1, ph2)
         M = C @ E
         for c in range(3):
             a0, a1 = M[0, c], M[1, c]
@@ -287,7 +288,7 @@ def run_kernel_resets(x, dth, dv, dt, h_ref, gains, reset_idx, reset_lat, reset_
                 sn = np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
                 if sn > 0.0:
                     ang = np.arctan2(sn, a0 * b0 + a1 * b1 + a2 * b2) / sn
-                    Rr = _expm(ax0 * ang, ax1 * ang, ax2 * ang)
+                    Rr = expm_matrix(ax0 * ang, ax1 * ang, ax2 * ang)
                     C = Rr @ C
                     vv = Rr @ v
                     v[0], v[1], v[2] = vv[0], vv[1], vv[2]

@@ -86,7 +86,7 @@ def read_tracks(paths: list[str | Path], topics: list[str] | None = None) -> tup
     """
     from mcap.exceptions import McapError
 
-    from .mcap_log import _iter_records
+    from .mcap_log import iter_records
 
     warnings: list[str] = []
     nav: dict[str, tuple[list, list]] = {}
@@ -104,7 +104,7 @@ def read_tracks(paths: list[str | Path], topics: list[str] | None = None) -> tup
                 raise LogError(f"{path}: not an MCAP file")
             f.seek(0)
             try:
-                for rec in _iter_records(f):
+                for rec in iter_records(f):
                     if rec[0] == "meta":
                         meta[rec[1]] = rec[2]
                         continue

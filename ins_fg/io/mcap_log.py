@@ -1120,7 +1120,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
 
 
-def _iter_records(f) -> Iterator[tuple]:
+def iter_records(f) -> Iterator[tuple]:
     """Messages and metadata in file order, streamed (so a truncated file reads up to the cut)."""
     from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader

@@ -40,7 +40,7 @@ from ..rotations import exp_so3, log_so3, skew
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
 from . import aiding, solver
 from .config import SmootherConfig, SmootherError
-from .solution import Solution, finish_summary, make_solution
+from .solution import TOPIC_OF, Solution, finish_summary, fit_status, make_solution
 
 VRW_FLOOR_UG_RTHZ = 3.0
 """Smallest accelerometer white noise the smoother assumes, micro-g/sqrt(Hz). It also covers the
@@ -68,7 +68,7 @@ def fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConf
     """Fill unset IMU-noise fields from the log's scenario (or the nav_rlg grade)."""
     import tomllib
 
-    from .sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
+    from ..sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
 
     src = "nav_rlg grade (the log has no scenario)"
     gy, ac = dict(GYRO_PRESETS["nav_rlg"]), dict(ACCEL_PRESETS["nav_rlg"])
@@ -1030,8 +1030,6 @@ class RawImuProblem:
     def fit_status(self, x: State, rejected: dict[str, NDArray]) -> dict:
         """:func:`.solution.fit_status` of every factor at ``x``, unweighted, the measurements
         flagged in ``rejected`` (``{"fix" | "heading" | "log": (n,) bool}``) left out."""
-        from .solution import fit_status
-
         p = self.p
         nf = len(p.fixes["node"])
         w = {"fix": 1.0 - rejected.get("fix", np.zeros(nf, bool)),
@@ -1048,8 +1046,6 @@ class RawImuProblem:
                 counts[kind] = (n, n * b.shape[1])
         topic_of = None
         if p.heightm["topic"] == "/depth":
-            from .solution import TOPIC_OF
-
             topic_of = dict(TOPIC_OF, height="/depth")
         return fit_status(blocks, counts, topic_of)
 
