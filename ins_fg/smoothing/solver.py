@@ -27,7 +27,8 @@ normal equations formed.
 ``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
 confirms it), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
 each step. :func:`marginalise` eliminates the oldest nodes of a fixed-lag window into one linear
-factor on the first node that stays.
+factor on the first node that stays, and :func:`fixed_lag` runs the window loop over a whole
+voyage with the problem's own optimisation of each window.
 """
 from __future__ import annotations
 
