@@ -106,6 +106,8 @@ def fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConf
 
 
 def bias_processes(c: SmootherConfig) -> tuple[fbias.BiasProcess, fbias.BiasProcess]:
+    """The accelerometer and gyro bias processes of the settings (SI units), or a
+    :class:`SmootherError` naming the bad setting."""
     try:
         acc = fbias.BiasProcess(c.accel_bias_model, c.accel_bias_sigma_ug * MICRO_G, c.accel_markov_sigma_ug * MICRO_G,
                                 c.accel_markov_tau_h * HOUR, c.accel_rrw_ug_rth * MICRO_G / 60.0)
@@ -120,6 +122,11 @@ def bias_processes(c: SmootherConfig) -> tuple[fbias.BiasProcess, fbias.BiasProc
 # ----------------------------------------------------------------------------- data preparation
 @dataclass
 class Prepared:
+    """A raw-IMU log made ready to smooth (:func:`prepare`): the nodes, the preintegrated IMU
+    factors, the bias processes, the aiding attached to nodes, the initial-state prior, and what
+    was refused or bridged. Arrays are per node (N), per factor (N - 1) or per IMU sample (n), as
+    commented."""
+
     t0_ns: int
     node_n: NDArray          # (N,) samples consumed at each node
     node_t: NDArray          # (N,) node times, s
@@ -152,6 +159,8 @@ class Prepared:
 
 
 def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
+    """The log's ``/imu`` samples checked (present, finite, strictly increasing in time): ``(t_ns,
+    dtheta_rad, dv_mps, median interval in ns, gaps)``, each gap ``{"t_s", "duration_s", "sample"}``."""
     t, th, dv = log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps
     if t is None or len(t) < 2:
         raise SmootherError(f"{log.path}: no /imu samples (need raw IMU increments to smooth)")
@@ -216,6 +225,9 @@ def motion_start(dth, dv, imu_t_ns, t0_ns: int, t_a: float, r_a: NDArray, t_b: f
 
 def initial_state(log: VoyageLog, cfg: SmootherConfig, dth, dv, dt_nom_s, fix_first, imu_t_ns=None,
                    t0_ns: int = 0, moving: tuple | None = None) -> dict:
+    """The initial state ``{"C", "r", "v", "source", ...}`` (ECEF): the INS's first output with
+    ``init = "log"``, else a start from the fixes' track when the vehicle moves
+    (:func:`motion_start`), else a gyrocompass alignment over the stationary start at the first fix."""
     nav = log.nav.get("/ins/nav")
     if cfg.init == "log" and nav is not None and len(nav):
         lat, lon, h = nav.lat_deg[0] * DEG, nav.lon_deg[0] * DEG, nav.height_m[0]
@@ -242,7 +254,7 @@ def initial_state(log: VoyageLog, cfg: SmootherConfig, dth, dv, dt_nom_s, fix_fi
             "lat_rad": lat}
 
 
-def aid_attitude(p: "Prepared", x, aid: dict, m: NDArray):
+def aid_attitude(p: Prepared, x, aid: dict, m: NDArray):
     """For the aids ``m``: the hull attitude C_eb at the measurement, the ECEF velocity there,
     ``M`` with C_eb = C_state(node) @ M (so a state Jacobian is the hull one times M^T), and
     ``dv_dth`` (n, 3, 3), the velocity's Jacobian with respect to the node's attitude: the
@@ -404,7 +416,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
                     sf_prior, C_sb, h_ref_samples, sample_rep)
 
 
-def dead_reckon(p: Prepared, L: "Layout", C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
+def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
                  k0: int, k1: int, aids: tuple = ()) -> tuple[NDArray, NDArray, NDArray]:
     """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
     ([accel, gyro] bias, m/s^2 and rad/s) and the scale factors in ``aux0`` removed: the node
@@ -485,7 +497,7 @@ def segment_ends(p: Prepared, min_s: float, max_s: float) -> NDArray:
     return np.minimum(nxt, k_max)
 
 
-def forward_filter(p: Prepared, L: "Layout", cfg: SmootherConfig) -> dict:
+def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     """A forward Kalman filter over the smoother's own factors: the starting point of the
     optimisation and the statistical test of every fix.
 
@@ -539,8 +551,8 @@ def forward_filter(p: Prepared, L: "Layout", cfg: SmootherConfig) -> dict:
         Cs, rs, vs = dead_reckon(p, L, Ck, rk, vk, b6, auxk, k0, k1, (p.headm, p.logm))
         n = k1 - k0 + 1
         xs = State(Cs, rs, vs, np.repeat(zk[None], n, 0), np.repeat(auxk[None], n, 0))
-        blocks = residual_blocks(p, L, xs, ones["fix"], ones["head"], ones["log"], all_fix, k0, k1 + 1, bhi=k1, xoff=k0,
-                         with_prior=False)
+        blocks = residual_blocks(p, L, xs, ones["fix"], ones["head"], ones["log"], all_fix, k0, k1 + 1, bhi=k1,
+                                 xoff=k0, with_prior=False)
         meas: dict[int, list] = {}
         fix_rows = np.nonzero((fx["node"] >= k0) & (fx["node"] <= k1))[0] if nf else np.zeros(0, int)
         between = None
@@ -583,8 +595,8 @@ def forward_filter(p: Prepared, L: "Layout", cfg: SmootherConfig) -> dict:
                     if moved < 1e-4 or it == FILTER_IEKF_ITERATIONS - 1:
                         break
                     xn = xs.sub(j, j + 1).retract((dx * s)[None], L)
-                    blk = residual_blocks(p, L, xn, ones["fix"], ones["head"], ones["log"], all_fix, k, k + 1, bhi=k, xoff=k,
-                                  with_prior=False)
+                    blk = residual_blocks(p, L, xn, ones["fix"], ones["head"], ones["log"], all_fix, k, k + 1,
+                                          bhi=k, xoff=k, with_prior=False)
                     rows = [(As[0][q] * s[None, :], bq[q]) for kind, keys, As, bq in blk if kind != "fix"
                             for q in range(len(keys))]
                     H = np.vstack([r_[0] for r_ in rows])
@@ -699,6 +711,10 @@ class Layout:
 
 @dataclass
 class State:
+    """The smoother's state at every node: ``C`` (N, 3, 3) IMU-to-ECEF attitude, ``r``, ``v``
+    (N, 3) ECEF position (m) and velocity (m/s), ``z`` (N, nz) bias states, ``aux`` (N, n_aux)
+    auxiliary states (:class:`Layout`)."""
+
     C: NDArray
     r: NDArray
     v: NDArray
@@ -707,7 +723,7 @@ class State:
 
     def retract(self, d: NDArray, L: Layout) -> State:
         return State(self.C @ exp_so3(d[:, 0:3]), self.r + d[:, 3:6], self.v + d[:, 6:9],
-                      self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux])
+                     self.z + d[:, L.za.start:L.zg.stop], self.aux + d[:, L.aux])
 
     def retract_range(self, d: NDArray, L: Layout, lo: int) -> State:
         """A copy with the steps ``d`` (for nodes ``lo, lo + 1, ...``) applied."""
@@ -789,8 +805,8 @@ def effective_bias(p: Prepared, L: Layout, x: State, i: NDArray):
 
 
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
-            fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None, bhi: int | None = None,
-            xoff: int = 0, with_prior: bool = True):
+                    fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
+                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True):
     """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
     factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
     ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
