@@ -9,6 +9,8 @@
   ``log_scale_sigma_ppm``.
 * ``/solution/fix``: ``foxglove.LocationFix`` of the smoothed track with its ENU covariance, for
   Foxglove's map panel.
+* ``/solution/ins_errors`` (INS-output solutions): ``ins_fg.InsErrors``, the INS's position,
+  velocity and platform errors and its drifts with sigma (:data:`INS_ERRORS_FIELDS`).
 * metadata ``ins_fg.solution``: the summary as JSON.
 """
 from __future__ import annotations
@@ -44,10 +46,27 @@ def write_solution(sol, path) -> None:
         cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = s[:, 1] ** 2, s[:, 0] ** 2, s[:, 2] ** 2
         w.write_fixes("/solution/fix", t_ns, lat, lon, h, cov, "solution")
         if getattr(sol, "ins_errors", None) is not None:
-            from .smoothing.ins_output import ins_error_records
-
             w.write_json("/solution/ins_errors", "ins_fg.InsErrors", t_ns, ins_error_records(sol))
         w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js)})
+
+
+INS_ERRORS_FIELDS = ("dr_ned_m", "dr_sigma_ned_m", "dv_ned_mps", "dv_sigma_ned_mps", "phi_ned_arcsec",
+                     "phi_sigma_ned_arcsec", "heading_error_deg", "heading_error_sigma_deg", "gyro_drift_degph",
+                     "gyro_drift_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug")
+"""Fields of ``/solution/ins_errors`` (``ins_fg.InsErrors``), besides ``t_s``."""
+
+
+def ins_error_records(sol) -> list[dict]:
+    """The ``/solution/ins_errors`` records of an INS-output solution (one per node)."""
+    e = sol.ins_errors
+    recs = []
+    for i in range(len(sol.t_s)):
+        r = {"t_s": float(sol.t_s[i])}
+        for k in INS_ERRORS_FIELDS:
+            v = e[k][i]
+            r[k] = v.tolist() if np.ndim(v) else float(v)
+        recs.append(r)
+    return recs
 
 
 def summary_json(summary: dict) -> str:

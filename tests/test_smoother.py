@@ -226,11 +226,16 @@ def test_truncated_log_is_smoothed_up_to_the_cut_with_a_warning(nav6, tmp_path):
     assert sol.t_s[-1] < 6 * 3600 - 600
 
 
-def test_platform_ins_logs_are_refused_with_a_reason(tmp_path_factory):
+def test_platform_ins_logs_take_the_ins_output_path(tmp_path_factory):
+    """A platform INS's log is smoothed on the INS-output path; asked onto the raw-IMU path, it is
+    refused with the path it needs."""
+    from ins_fg.smoothing.dispatch import ProblemChoiceError
+
     path, _ = _sim(tmp_path_factory, "semi", voyage={"duration_h": 0.05, "route": [[45.0, 10.0]]},
                    ins={"type": "semi_analytic", "rate_hz": 10.0}, fixes={"interval_h": 0.01})
-    with pytest.raises(SmootherError, match="semi_analytic"):
-        smooth(read_log(path))
+    assert smooth(read_log(path)).summary["problem"] == "ins_output"
+    with pytest.raises(ProblemChoiceError, match="semi_analytic INS's.*INS-output path"):
+        smooth(read_log(path), SmootherConfig(problem="raw_imu"))
 
 
 def test_an_empty_log_is_a_clear_error(tmp_path, capsys):
@@ -241,4 +246,4 @@ def test_an_empty_log_is_a_clear_error(tmp_path, capsys):
         pass
     out = tmp_path / "sol.mcap"
     assert main(["smooth", str(empty), "-o", str(out)]) == 2
-    assert "no /imu samples" in capsys.readouterr().err and not out.exists()
+    assert "nothing to smooth" in capsys.readouterr().err and not out.exists()

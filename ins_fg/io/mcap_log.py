@@ -1169,7 +1169,7 @@ def _nav_batched(p: Path, topic: str, parts: list[bytes], lts: list[int], start:
     return NavSeries(**cat, extra=extra)
 
 
-def _iter_records(f) -> Iterator[tuple]:
+def iter_records(f) -> Iterator[tuple]:
     """Messages and metadata in file order, streamed (so a truncated file reads up to the cut)."""
     from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader

@@ -1071,7 +1071,7 @@ def _euler_jacobian(C_nb: NDArray) -> NDArray:
 def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, stats: dict, wall0: float):
     """The corrected trajectory (INS output minus the error), the INS errors and drifts with sigma,
     and the summary."""
-    from ..smoother import Solution  # the public Solution type (no import at module level: no cycle)
+    from .solution import Solution
 
     X, th = x
     lay = pb.lay
@@ -1251,24 +1251,5 @@ class InsOutputSolution:
         return sol
 
 
-INS_ERRORS_FIELDS = ("dr_ned_m", "dr_sigma_ned_m", "dv_ned_mps", "dv_sigma_ned_mps", "phi_ned_arcsec",
-                     "phi_sigma_ned_arcsec", "heading_error_deg", "heading_error_sigma_deg", "gyro_drift_degph",
-                     "gyro_drift_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug")
-"""Fields of ``/solution/ins_errors`` (``ins_fg.InsErrors``), besides ``t_s``."""
-
-
-def ins_error_records(sol) -> list[dict]:
-    """The ``/solution/ins_errors`` records of a solution (one per node)."""
-    e = sol.ins_errors
-    recs = []
-    for i in range(len(sol.t_s)):
-        r = {"t_s": float(sol.t_s[i])}
-        for k in INS_ERRORS_FIELDS:
-            v = e[k][i]
-            r[k] = v.tolist() if np.ndim(v) else float(v)
-        recs.append(r)
-    return recs
-
-
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
-           "log_ins_type", "ins_error_records", "INS_ERRORS_FIELDS", "NAV_TYPES"]
+           "log_ins_type", "NAV_TYPES"]
