@@ -80,7 +80,8 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
         raw_imu.check_ins_kind(log)  # a rotating IMU needs its table angles
         return _smooth_raw_imu
     if kind == "esg":
-        raise SmootherError(f"{log.path}: an ESG INS log: its drift-coefficient smoother is not in this build yet")
+        raise SmootherError(f"{log.path}: ins.type = 'esg': the ESG INS's drift-coefficient smoother is not in this "
+                            f"build yet")
 
     def run(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
         from .smoothing.ins_output import InsOutputOptions, smooth_ins_output
