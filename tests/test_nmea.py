@@ -265,6 +265,38 @@ def test_nbp1406_imports_with_default_devices(nbp):
     assert np.median([r["heading_deg"] for r in log.json_topics["/heading"]]) == pytest.approx(218, abs=3)
 
 
+def test_uvh_default_unit_is_knots(tmp_path):
+    lines = [cs("GPZDA,000000.00,01,08,2014,,"), "$PUHAW,UVH,-4.87,-6.04,219.2", "$PUHAW,UVH,3.0,4.0,90.0"]
+    out = tmp_path / "v.mcap"
+    import_nmea([_write(tmp_path, "ship_adcp.txt", lines)], out)
+    fwd = [r["vel_fwd_mps"] for r in read_log(out).json_topics["/log"]]
+    assert fwd[0] == pytest.approx(math.hypot(4.87, 6.04) * KNOT, rel=1e-3) and fwd[1] == pytest.approx(3.0 * KNOT)
+    m = tmp_path / "m.toml"
+    m.write_text('[log]\nuvh_unit = "mps"\n')
+    import_nmea([tmp_path / "ship_adcp.txt"], out, devices=m)
+    assert read_log(out).json_topics["/log"][1]["vel_fwd_mps"] == pytest.approx(3.0)
+
+
+def test_nbp1406_uvh_speed_is_knots(nbp):
+    """The ADCP speed with the default unit against the GNSS track's speed over ground, over the
+    Garmin's 28 min: 0.88 in knots (a 0.6 m/s following current or ADCP scale error); m/s would give
+    1.70, i.e. 17 kn through the water against 10 kn over the ground."""
+    from ins_fg.frames import ecef_from_lla, horizontal_error_m
+
+    _, out = nbp
+    log = read_log(out)
+    fx = log.fixes
+    g = np.nonzero(fx["height_m"] == 0.0)[0]                    # the Garmin GLL fixes (no altitude)
+    t = fx["t_s"][g]
+    r = ecef_from_lla(np.radians(fx["lat_deg"][g]), np.radians(fx["lon_deg"][g]), 0.0 * t)
+    run, _ = horizontal_error_m(r[-1:], r[:1])
+    sog = run[0] / (t[-1] - t[0])
+    lt = np.array([x["t_s"] for x in log.json_topics["/log"]])
+    fwd = np.array([x["vel_fwd_mps"] for x in log.json_topics["/log"]])
+    stw = float(np.mean(fwd[(lt >= t[0]) & (lt <= t[-1])]))
+    assert 0.8 < stw / sog < 1.0, f"ADCP speed {stw:.2f} m/s against GNSS speed over ground {sog:.2f} m/s"
+
+
 def _check_schemas(out: Path) -> dict[str, int]:
     """Every JSON message satisfies its declared (registry) schema; fixes also Foxglove's own."""
     import jsonschema

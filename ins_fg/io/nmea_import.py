@@ -49,7 +49,7 @@ DEFAULT_DEVICES: dict[str, dict[str, Any]] = {
     "gnss": {"files": ["*gps*", "*gnss*"], "talkers": list(_GNSS_TALKERS)},
     "gyrocompass": {"files": ["*gyr*"], "talkers": ["HE", "HN"], "kind": "gyrocompass", "sigma_deg": 0.5},
     "log": {"files": ["*adcp*", "*dvl*", "*speedlog*"], "talkers": ["VW", "VD", "VM", "PUHAW"],
-            "kind": "auto", "uvh_reference": "water", "uvh_unit": "mps", "sigma_mps": 0.1},
+            "kind": "auto", "uvh_reference": "water", "uvh_unit": "kn", "sigma_mps": 0.1},
     "sounder": {"files": ["*sounder*", "*echo*", "*sbes*"], "talkers": ["SD", "SS"], "sigma_m": 0.0},
     "depth": {"files": [], "talkers": ["PIXSE"], "sigma_m": 0.1},
 }
