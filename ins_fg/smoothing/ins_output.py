@@ -873,6 +873,7 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
     fx = pb.fixes
     fn = fx["node"][used] if len(fx["node"]) else np.zeros(0, int)
     ft = fx["t_s"][used] if len(fx["node"]) else np.zeros(0)
+    q = pb.opts.segment_test_probability
     if len(fn) >= 2:
         Ai, Aj, As, r0 = pb.between
         X, th = x
@@ -891,7 +892,6 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
                 np.add.at(aid_c, m["node"], np.sum(r**2, axis=1))
                 np.add.at(aid_r, m["node"], r.shape[1])
         ca, cr = np.r_[0.0, np.cumsum(aid_c)], np.r_[0.0, np.cumsum(aid_r)]
-        q = pb.opts.segment_test_probability
         for s in range(1, len(fn)):
             a, b = int(fn[s - 1]), int(fn[s])
             if b <= a:
