@@ -575,12 +575,16 @@ class InsOutputProblem:
                 "r0": -np.einsum("nij,nj->ni", Wm, z[:, :rr]), "z_w": z, "cov_w": cov_w}
 
     def _aid_nodes(self, t_meas: NDArray) -> tuple[NDArray, NDArray]:
-        """Nearest node of each measurement, and which lie within half a node interval of it."""
+        """Nearest node of each measurement, and which lie within half a node interval of it and
+        within the output's record (the INS values an aid is compared with are interpolated from
+        the output, which does not extend past its ends)."""
         nt = self.node_t
         j = np.clip(np.searchsorted(nt, t_meas), 1, len(nt) - 1)
         left = np.abs(nt[j - 1] - t_meas) <= np.abs(nt[j] - t_meas)
         node = np.where(left, j - 1, j)
-        ok = np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6
+        t = self.nav["t"]
+        ok = (np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6) & (t_meas >= t[0]) & \
+            (t_meas <= t[-1])
         return node, ok
 
     def _eff_sigma(self, sig: NDArray, cnt: NDArray, span_s: float) -> NDArray:
