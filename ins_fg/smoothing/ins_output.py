@@ -578,12 +578,16 @@ class InsOutputProblem:
                 "r0": -np.einsum("nij,nj->ni", Wm, z[:, :rr]), "z_w": z, "cov_w": cov_w}
 
     def _aid_nodes(self, t_meas: NDArray) -> tuple[NDArray, NDArray]:
-        """Nearest node of each measurement, and which lie within half a node interval of it."""
+        """Nearest node of each measurement, and which lie within half a node interval of it and
+        within the output's record (the INS values an aid is compared with are interpolated from
+        the output, which does not extend past its ends)."""
         nt = self.node_t
         j = np.clip(np.searchsorted(nt, t_meas), 1, len(nt) - 1)
         left = np.abs(nt[j - 1] - t_meas) <= np.abs(nt[j] - t_meas)
         node = np.where(left, j - 1, j)
-        ok = np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6
+        t = self.nav["t"]
+        ok = (np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6) & (t_meas >= t[0]) & \
+            (t_meas <= t[-1])
         return node, ok
 
     def _eff_sigma(self, sig: NDArray, cnt: NDArray, span_s: float) -> NDArray:
@@ -876,6 +880,7 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
     fx = pb.fixes
     fn = fx["node"][used] if len(fx["node"]) else np.zeros(0, int)
     ft = fx["t_s"][used] if len(fx["node"]) else np.zeros(0)
+    q = pb.opts.segment_test_probability
     if len(fn) >= 2:
         Ai, Aj, As, r0 = pb.between
         X, th = x
@@ -894,7 +899,6 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
                 np.add.at(aid_c, m["node"], np.sum(r**2, axis=1))
                 np.add.at(aid_r, m["node"], r.shape[1])
         ca, cr = np.r_[0.0, np.cumsum(aid_c)], np.r_[0.0, np.cumsum(aid_r)]
-        q = pb.opts.segment_test_probability
         for s in range(1, len(fn)):
             a, b = int(fn[s - 1]), int(fn[s])
             if b <= a:
