@@ -35,3 +35,28 @@ def test_no_fix_smooths_with_no_segments(tmp_path):
     sol = smooth_ins_output(log, SmootherConfig(), InsOutputOptions(ins_type="strapdown"))
     assert sol.summary["fit"]["segments"]["n"] == 0
     assert any("no usable fixes" in w for w in sol.summary["warnings"])
+
+
+def test_most_fixes_refused_is_a_poor_fit(tmp_path):
+    """When most fixes are refused the fit is not ok, whatever the chi-square of what is left."""
+    import copy
+
+    import numpy as np
+
+    from ins_fg.io.mcap_log import read_log
+    from ins_fg.simulate import simulate
+    from ins_fg.smoother import SmootherConfig
+    from ins_fg.smoothing.ins_output import smooth_ins_output
+    from helpers import scenario
+
+    p = tmp_path / "v.mcap"
+    simulate(scenario(voyage={"duration_h": 8.0, "route": [[45.0, -30.0], [46.0, -20.0]], "speed_kn": 15.0},
+                      ins={"type": "analytic", "rate_hz": 1.0, "nav_rate_hz": 0.1},
+                      fixes={"enabled": True, "interval_h": 1.0, "sigma_m": 30.0}), p)
+    log = read_log(p, with_imu=False)
+    lg = copy.copy(log)
+    fx = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in log.fixes.items()}
+    fx["lat_deg"][2::1] += np.arange(len(fx["lat_deg"]) - 2) * 0.5  # every fix after the second walks away
+    lg.fixes = fx
+    s = smooth_ins_output(lg, SmootherConfig()).summary
+    assert not s["fit"]["ok"] and any("fixes refused" in w for w in s["warnings"])

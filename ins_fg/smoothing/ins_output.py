@@ -908,9 +908,16 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
             lim = float(sps.chi2.ppf(q, rows))
             segs.append({"t0_s": float(ft[s - 1]), "t1_s": float(ft[s]), "chi2": chi2, "dof": rows,
                          "limit": lim, "ok": bool(chi2 <= lim)})
-    ok = bool(cpd <= FIT_OK_COST_PER_DOF and not bad)
+    n_fix = len(pb.fixes["node"])
+    refused = n_fix - int(np.sum(used)) if n_fix else 0
+    most_refused = n_fix >= 2 and refused > 0.5 * n_fix
+    ok = bool(cpd <= FIT_OK_COST_PER_DOF and not bad and not most_refused)
     warnings = []
-    if not ok:
+    if most_refused:
+        warnings.append(f"poor fit: {refused} of {n_fix} fixes refused; the INS output, its drift model or the "
+                        f"fixes are wrong (a water current left out of the model, a wrong INS type, fixes from "
+                        f"another datum?)")
+    if not ok and not most_refused:
         worst = ", ".join(f"{t} {out_by[t]['chi2_per_n']:.1f}" for t in bad) or "none alone"
         warnings.append(f"poor fit: chi-square per degree of freedom {cpd:.2f} (limit {FIT_OK_COST_PER_DOF}); topics "
                         f"over {FIT_OK_TOPIC_CHI2} per row: {worst}. The estimates and their sigmas are not to be "
