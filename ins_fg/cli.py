@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from . import __version__
@@ -361,9 +362,49 @@ def _export(a: argparse.Namespace) -> int:
     return 0
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived: raised where the program is, so that every output being
+    written is discarded on the way out (the atomic writers remove their temporary files)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _on_signal(signum, frame) -> None:
+    # a second signal must not cut the clean-up short
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ins-fg`` console script; returns the exit code."""
+    """Entry point of the ``ins-fg`` console script; returns the exit code.
+
+    SIGINT (Ctrl-C) and SIGTERM end the command cleanly: the output file being written is not
+    left behind, one line goes to stderr, and the exit code is 130 or 143 (128 + the signal).
+    """
     a = _parser().parse_args(argv)
+    old = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, _on_signal)
+    except ValueError:  # not the main thread: leave signals to the caller
+        pass
+    try:
+        return _run(a)
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"ins-fg {a.cmd}: interrupted by {signal.Signals(signum).name}; the output being written was "
+              f"discarded", file=sys.stderr)
+        return 128 + int(signum)
+    finally:
+        for s, h in old.items():
+            if h is not None:
+                signal.signal(s, h)
+
+
+def _run(a: argparse.Namespace) -> int:
     try:
         if a.cmd == "simulate":
             return _simulate(a)

@@ -200,17 +200,18 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
     resets_accepted = np.zeros(len(fixes.t_ns), bool)
     reset_log: list[dict] = []
 
-    writer = LogWriter(out_path, sc.start_ns) if out_path is not None else None
-    table = TableEncoders(mod, EncoderModel.from_config(sc.ins), traj.duration_s, n_samples * dt_ns, r_table) \
-        if (mod is not None and writer is not None) else None
     truth_parts, ins_parts, state_parts, esg_parts = [], [], [], []
     block = int(round(BLOCK_S / dt))
     block -= block % max(out_every, 100)
     block = max(block, max(out_every, 100))
     from tqdm import tqdm
 
-    bar = tqdm(total=n_samples, unit="sample", unit_scale=True, disable=not progress, desc="simulate", leave=False)
-    try:
+    writer = bar = None
+    try:  # from the moment the writer exists, any exception (Ctrl-C too) discards its file
+        writer = LogWriter(out_path, sc.start_ns) if out_path is not None else None
+        table = TableEncoders(mod, EncoderModel.from_config(sc.ins), traj.duration_s, n_samples * dt_ns, r_table) \
+            if (mod is not None and writer is not None) else None
+        bar = tqdm(total=n_samples, unit="sample", unit_scale=True, disable=not progress, desc="simulate", leave=False)
         for k0 in range(0, n_samples, block):
             k1 = min(k0 + block, n_samples)
             kk = np.arange(k0 + 1, k1 + 1, dtype=np.int64)
@@ -327,7 +328,8 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
                 "start_ns": str(sc.start_ns), "imu_dt_ns": str(dt_ns)})
             writer.close()
     except BaseException as e:
-        bar.close()
+        if bar is not None:
+            bar.close()
         if writer is not None:
             writer.abort(e)
         raise

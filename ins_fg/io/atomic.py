@@ -7,18 +7,27 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
+#: how the temporary file's descriptor is opened (a test replaces it to simulate a full disk)
+_fdopen = os.fdopen
+
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary file next to ``path``; on success it replaces ``path`` atomically.
 
-    If the block raises, the temporary file is removed and an existing ``path`` is untouched.
+    If the block raises anything (an ``OSError`` such as a full disk, ``KeyboardInterrupt``), the
+    temporary file is removed and an existing ``path`` is untouched.
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     try:
-        with os.fdopen(fd, mode) as f:
+        try:
+            fobj = _fdopen(fd, mode)
+        except BaseException:
+            os.close(fd)
+            raise
+        with fobj as f:
             yield f
             f.flush()
             os.fsync(f.fileno())

@@ -157,10 +157,14 @@ class LogWriter:
         self.start_ns = int(start_ns)
         self._cm = atomic_open(self.path, "wb")
         self._f = self._cm.__enter__()
-        self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=CHUNK_SIZE_BYTES)
-        self._w.start(profile="", library="ins_fg")
-        # the time base first, so that a log cut anywhere keeps it (the other metadata comes at close)
-        self._w.add_metadata(START_RECORD, {"start_ns": str(self.start_ns), "start_utc": utc_iso(self.start_ns)})
+        try:
+            self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=CHUNK_SIZE_BYTES)
+            self._w.start(profile="", library="ins_fg")
+            # the time base first, so that a log cut anywhere keeps it (the other metadata comes at close)
+            self._w.add_metadata(START_RECORD, {"start_ns": str(self.start_ns), "start_utc": utc_iso(self.start_ns)})
+        except BaseException as e:  # e.g. a full disk: no temporary file is left behind
+            self.abort(e)
+            raise
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -269,12 +273,19 @@ class LogWriter:
         self._w.add_metadata(name, {k: str(v) for k, v in data.items()})
 
     def close(self) -> None:
-        """Finish the MCAP file and move it into place."""
-        self._w.finish()
+        """Finish the MCAP file and move it into place (on an error, discard it and raise)."""
+        try:
+            self._w.finish()
+        except BaseException as e:
+            self.abort(e)
+            raise
         self._cm.__exit__(None, None, None)
 
     def abort(self, exc: BaseException) -> None:
-        """Discard the partial file (the target is untouched)."""
+        """Discard the partial file (the target is untouched); a second call does nothing."""
+        if getattr(self, "_aborted", False):
+            return
+        self._aborted = True
         self._cm.__exit__(type(exc), exc, exc.__traceback__)
 
     def __enter__(self) -> "LogWriter":

@@ -1,0 +1,343 @@
+"""Input checks of a voyage log before smoothing: what a damaged sensor or logger does to ``/imu``
+and ``/fix``, and what is done about it (docs/faults.md).
+
+:func:`check_log` returns a cleaned copy of the log and a report of what it rejected and why; it
+never changes the log it is given. Each fault is either repaired in a way that cannot mislead the
+smoother (a bad sample is dropped, which the smoother sees as a gap and bridges with extra process
+noise) or refused with :class:`~ins_fg.errors.LogError` naming the topic, the time and the sample
+index:
+
+* ``/imu`` samples with NaN or Inf: dropped (a gap), counted, their time ranges reported.
+* exact duplicate ``/imu`` samples (same time, same increments, e.g. a block written twice):
+  the copies are dropped. Two different samples with one time: refused.
+* ``/imu`` time going backwards (after duplicates are removed): refused.
+* a frozen IMU (all six channels repeating one output, to within one count of the log's
+  quantisation, for :data:`FROZEN_MIN_SAMPLES` samples or more): the repeats are dropped (a gap).
+* a saturated axis (a rate at the sensor's full-scale range, given as arguments or by metadata
+  :data:`RANGE_METADATA`): those samples are dropped (a gap). Without a known range the check is
+  not made: a clipped axis cannot be told from a true plateau (a steady turn, or a roll peak held
+  by a ring-laser gyro's pulse weight) by the data alone.
+* a clock step (a gap in ``/imu`` of a whole number of seconds, as at a leap second): kept as a
+  gap, counted, with a warning.
+* fixes with a non-finite position or covariance, a latitude or longitude out of range, or a
+  horizontal sigma of zero or below: rejected, counted.
+* fixes out of time order: sorted. Exact duplicate fixes: one is kept. A burst of different fixes
+  that share one timestamp: kept if they agree within their sigmas (two receivers), else all of
+  them are rejected (a logger that stamped buffered fixes with one time).
+* fixes farther from their neighbours than any ship can sail (:data:`MAX_SPEED_MPS`): rejected.
+
+The frozen check acts only on an IMU whose output varies from sample to sample (noise or motion:
+any real sensor); a noiseless simulated IMU on a calm sea is left alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import frames
+from .errors import LogError
+from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, VoyageLog
+from .units import DEG
+
+FROZEN_MIN_SAMPLES = 10
+"""A frozen IMU: this many consecutive samples (or more) with all six channels within one count
+of the first of them."""
+SATURATED_REL_TOL = 1e-3
+"""A sample is saturated where an axis's rate (increment over its interval) is within this
+fraction of the sensor's full-scale range, or beyond it."""
+RANGE_METADATA = "ins_fg.imu"
+"""Metadata record that may give the IMU's full-scale ranges: ``gyro_range_dps`` (deg/s) and
+``accel_range_mps2`` (m/s^2)."""
+ALIVE_MIN_COUNTS = 10.0
+"""The frozen and saturation checks apply to an IMU whose median sample-to-sample change, on its
+liveliest channel, exceeds this many counts of the log's quantisation."""
+CLOCK_STEP_MIN_S = 1.0
+"""A gap in ``/imu`` of a whole number of seconds, at least this long, is reported as a clock step."""
+MAX_SPEED_MPS = 50.0
+"""No ship moves faster than this (about 97 kn): a fix farther from its neighbours' median than
+this speed allows (plus :data:`GROSS_MARGIN_M` and five of its sigmas) is rejected."""
+GROSS_MARGIN_M = 1000.0
+"""Slack of the neighbour test, m."""
+BURST_CHI = 3.0
+"""Fixes that share a timestamp agree if their distance is within this many combined sigmas."""
+NEIGHBOURS = 2
+"""Fixes each side of a fix whose median it is tested against."""
+
+COUNT_KEYS = ("imu_nonfinite", "imu_duplicates", "imu_frozen", "imu_saturated", "imu_clock_steps",
+              "fix_nonfinite", "fix_out_of_range", "fix_zero_sigma", "fix_reordered", "fix_duplicates",
+              "fix_timestamp_burst", "fix_gross")
+"""The keys of ``report["counts"]`` (every one is present)."""
+
+
+def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
+              accel_range_mps2: float | None = None) -> tuple[VoyageLog, dict]:
+    """Check a voyage log's ``/imu`` and ``/fix`` for sensor and logger faults.
+
+    Parameters
+    ----------
+    log : VoyageLog
+        As read by :func:`ins_fg.read_log`. It is not modified.
+    gyro_range_dps, accel_range_mps2 : float, optional
+        The IMU's full-scale range per axis (deg/s, m/s^2), for the saturation check. Default:
+        metadata :data:`RANGE_METADATA` of the log, if it has them; else no saturation check.
+
+    Returns
+    -------
+    VoyageLog
+        A copy without the rejected samples and fixes (fixes in time order). Its ``warnings``
+        are the log's own followed by one line per event below.
+    dict
+        ``counts``: ``{KEY: n}`` for every key of :data:`COUNT_KEYS` (samples, fixes or clock
+        steps); ``events``: ``[{"topic", "reason", "index", "t_s", ...}]``, one per rejected fix
+        and per run of rejected ``/imu`` samples (with ``n`` and ``t_end_s``; ``index`` is the
+        position in the log's arrays); ``warnings``: the lines added to the log's warnings.
+
+    Raises
+    ------
+    LogError
+        ``/imu`` time goes backwards, two different samples share one time, or no usable sample
+        is left; the message names the topic, the time (s since the voyage start) and the index.
+    """
+    counts = dict.fromkeys(COUNT_KEYS, 0)
+    events: list[dict] = []
+    changes: dict = {}
+    meta = log.metadata.get(RANGE_METADATA, {})
+    rng = []
+    for key, v in (("gyro_range_dps", gyro_range_dps), ("accel_range_mps2", accel_range_mps2)):
+        if v is None and key in meta:
+            try:
+                v = float(meta[key])
+            except ValueError:
+                raise LogError(f"{log.path}: metadata {RANGE_METADATA}/{key} = {meta[key]!r} is not a number") from None
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise LogError(f"{log.path}: {key} = {v!r}: expected a positive number")
+        rng.append(v)
+    if log.imu_t_ns is not None and len(log.imu_t_ns):
+        changes.update(_check_imu(log, counts, events, *rng))
+    if log.fixes is not None and len(log.fixes.get("t_s", ())):
+        changes["fixes"] = _check_fixes(log, counts, events)
+    lines = [e["warning"] if e["reason"] == "clock step" else _event_line(e) for e in events]
+    report = {"counts": counts, "events": [{k: v for k, v in e.items() if k != "warning"} for e in events],
+              "warnings": lines}
+    out = dataclasses.replace(log, warnings=list(log.warnings) + lines, **changes)
+    return out, report
+
+
+# ----------------------------------------------------------------------------- /imu
+def _runs(mask: NDArray) -> list[tuple[int, int]]:
+    """Start and end (exclusive) of every run of True in a boolean array."""
+    m = np.r_[False, np.asarray(mask, bool), False].astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist()))
+
+
+def _long_runs(mask: NDArray, min_len: int) -> NDArray:
+    """``mask`` with only its runs of at least ``min_len`` kept."""
+    out = np.zeros(len(mask), bool)
+    for a, b in _runs(mask):
+        if b - a >= min_len:
+            out[a:b] = True
+    return out
+
+
+def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel_range_mps2) -> dict:
+    t = np.asarray(log.imu_t_ns, np.int64)
+    th, dv = np.asarray(log.imu_dtheta_rad, float), np.asarray(log.imu_dv_mps, float)
+    n = len(t)
+    idx = np.arange(n)
+    x = np.hstack([th, dv])                                   # (n, 6)
+
+    # duplicates: a later sample with the time and the increments of an earlier one (a block
+    # written twice); two different samples for one time are caught below, with the order
+    order = np.lexsort((idx, t))
+    same_t = np.r_[False, np.diff(t[order]) == 0]
+    dup = np.zeros(n, bool)
+    if same_t.any():
+        first = order[np.maximum.accumulate(np.where(~same_t, np.arange(n), 0))]
+        js = np.nonzero(same_t)[0]
+        i, i0 = order[js], first[js]
+        eq = ((x[i] == x[i0]) | (np.isnan(x[i]) & np.isnan(x[i0]))).all(axis=1)
+        dup[i[eq]] = True
+    _drop_event(events, "/imu", "duplicate", dup, t)
+    counts["imu_duplicates"] = int(dup.sum())
+
+    # time must go forward
+    keep = ~dup
+    tk, ik = t[keep], idx[keep]
+    back = np.nonzero(np.diff(tk) <= 0)[0]
+    if len(back):
+        j = int(back[0]) + 1
+        a, b = int(ik[j - 1]), int(ik[j])
+        if tk[j] == tk[j - 1]:
+            raise LogError(f"{log.path}: /imu sample {b} at t = {tk[j] / 1e9:.6f} s has the time of sample {a} "
+                           f"but other increments: two samples for one time")
+        raise LogError(f"{log.path}: /imu sample {b} at t = {tk[j] / 1e9:.6f} s goes back in time from sample "
+                       f"{a} at t = {tk[j - 1] / 1e9:.6f} s ({(tk[j] - tk[j - 1]) / 1e9:+.6f} s)")
+
+    # clock steps: a gap of a whole number of seconds
+    d = np.diff(tk)
+    dt_nom = int(np.median(d)) if len(d) else 0
+    if len(d):
+        extra = d - dt_nom
+        whole = np.round(extra / 1e9)
+        step = (whole >= CLOCK_STEP_MIN_S) & (np.abs(extra - whole * 1e9) <= 0.5 * dt_nom)
+        for j in np.nonzero(step)[0].tolist():
+            i = int(ik[j + 1])
+            counts["imu_clock_steps"] += 1
+            events.append({"topic": "/imu", "reason": "clock step", "index": i, "t_s": float(tk[j + 1] / 1e9),
+                           "step_s": float(extra[j] / 1e9),
+                           "warning": f"/imu: a clock step of {extra[j] / 1e9:+.3f} s before sample {i} at "
+                                      f"t = {tk[j + 1] / 1e9:.6f} s (a leap second or a logger clock reset?); "
+                                      f"kept as a gap"})
+
+    nonfinite = keep & ~np.isfinite(x).all(axis=1)
+    _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t)
+    counts["imu_nonfinite"] = int(nonfinite.sum())
+    keep &= ~nonfinite
+
+    # frozen output and saturated axes, on an IMU whose output moves
+    q = np.array([Q_DTHETA_RAD] * 3 + [Q_DV_MPS] * 3)
+    tol = 1.5 * q
+    xk = x[keep]
+    ik = idx[keep]
+    frozen = np.zeros(n, bool)
+    if len(xk) > 2 and (np.median(np.abs(np.diff(xk, axis=0)), axis=0) / q).max() > ALIVE_MIN_COUNTS:
+        # a sample equal (within one count, every channel) to the one before it starts or extends a
+        # flat run; the run's first sample is the last good output, its repeats are frozen
+        flat = np.r_[False, (np.abs(np.diff(xk, axis=0)) <= tol).all(axis=1)]
+        fr = np.zeros(len(xk), bool)
+        for a, b in _runs(flat):
+            anchor = xk[a - 1]
+            seg = (np.abs(xk[a:b] - anchor) <= tol).all(axis=1)
+            if seg.all() and b - a + 1 >= FROZEN_MIN_SAMPLES:
+                fr[a:b] = True
+        frozen[ik[fr]] = True
+    _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t)
+    saturated = np.zeros(n, bool)
+    if gyro_range_dps or accel_range_mps2:
+        # a sample's rate on an axis (its increment over the nominal interval) at the full scale
+        dt_s = np.full(n, dt_nom / 1e9)
+        lim = np.array([gyro_range_dps * DEG if gyro_range_dps else np.inf] * 3
+                       + [accel_range_mps2 if accel_range_mps2 else np.inf] * 3)
+        with np.errstate(invalid="ignore"):
+            saturated = keep & ~frozen & (np.abs(x) / dt_s[:, None] >= (1.0 - SATURATED_REL_TOL) * lim).any(axis=1)
+    _drop_event(events, "/imu", "saturated axis (at the sensor's full scale)", saturated, t)
+    counts["imu_frozen"] = int(frozen.sum())
+    counts["imu_saturated"] = int(saturated.sum())
+    keep &= ~frozen & ~saturated
+    if keep.sum() < 2:
+        raise LogError(f"{log.path}: /imu: {int(keep.sum())} of its {n} samples left after the checks "
+                       f"(samples 0 to {n - 1}, t = {t[0] / 1e9:.6f} to {t[-1] / 1e9:.6f} s): "
+                       + ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("imu_") and v))
+    if keep.all():
+        return {}
+    return {"imu_t_ns": t[keep], "imu_dtheta_rad": th[keep], "imu_dv_mps": dv[keep]}
+
+
+def _drop_event(events: list, topic: str, reason: str, mask: NDArray, t_ns: NDArray) -> None:
+    """One event per run of rejected samples."""
+    for a, b in _runs(mask):
+        events.append({"topic": topic, "reason": reason, "index": a, "n": b - a, "t_s": float(t_ns[a] / 1e9),
+                       "t_end_s": float(t_ns[b - 1] / 1e9)})
+
+
+# ----------------------------------------------------------------------------- /fix
+def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
+    fx = log.fixes
+    t = np.asarray(fx["t_s"], float)
+    n = len(t)
+    lat, lon = np.asarray(fx["lat_deg"], float), np.asarray(fx["lon_deg"], float)
+    cov = np.asarray(fx["cov_enu_m2"], float)
+    h = np.asarray(fx["height_m"], float)
+    reject: dict[int, str] = {}
+
+    def out(mask, key, reason):
+        for i in np.nonzero(mask)[0].tolist():
+            if i not in reject:
+                reject[i] = reason
+                counts[key] += 1
+
+    finite = np.isfinite(t) & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(cov[:, :2, :2]).all(axis=(1, 2))
+    out(~finite, "fix_nonfinite", "non-finite time, position or covariance")
+    with np.errstate(invalid="ignore"):
+        out(finite & ((np.abs(lat) > 90.0) | (np.abs(lon) > 180.0)), "fix_out_of_range",
+            "latitude or longitude out of range")
+        var_h = np.diagonal(cov[:, :2, :2], axis1=1, axis2=2)
+        out(finite & ~(var_h > 0).all(axis=1), "fix_zero_sigma", "zero or negative horizontal sigma")
+
+    live = np.array(sorted(set(range(n)) - set(reject)), int)
+    order = live[np.argsort(t[live], kind="stable")]
+    counts["fix_reordered"] = int(np.sum(order != live))
+    sig_h = np.sqrt(np.where(var_h > 0, var_h, 0.0).max(axis=1))
+    r = frames.ecef_from_lla(np.where(np.isfinite(lat), lat, 0.0) * DEG, np.where(np.isfinite(lon), lon, 0.0) * DEG,
+                             np.nan_to_num(h))
+
+    # fixes that share a timestamp
+    kept: list[int] = []
+    j = 0
+    while j < len(order):
+        k = j
+        while k + 1 < len(order) and t[order[k + 1]] == t[order[j]]:
+            k += 1
+        grp = order[j:k + 1].tolist()
+        j = k + 1
+        uniq: list[int] = []
+        for i in grp:
+            same = next((u for u in uniq if lat[u] == lat[i] and lon[u] == lon[i] and
+                         (h[u] == h[i] or (np.isnan(h[u]) and np.isnan(h[i]))) and np.array_equal(cov[u], cov[i])), None)
+            if same is None:
+                uniq.append(i)
+            else:
+                reject[i] = f"duplicate of fix {same}"
+                counts["fix_duplicates"] += 1
+        if len(uniq) > 1:
+            u = np.array(uniq)
+            dist = np.linalg.norm(r[u][:, None, :] - r[u][None, :, :], axis=2)
+            lim = BURST_CHI * np.hypot(sig_h[u][:, None], sig_h[u][None, :])
+            if (dist > lim).any():
+                for i in uniq:
+                    reject[i] = (f"one of {len(uniq)} fixes stamped t = {t[i]:.3f} s that disagree by up to "
+                                 f"{dist.max():.0f} m")
+                    counts["fix_timestamp_burst"] += 1
+                continue
+        kept.extend(uniq)
+
+    # gross errors: farther from the median of the neighbours than a ship can sail
+    kept_a = np.array(kept, int)
+    m = len(kept_a)
+    if m >= 3:
+        gross = []
+        for p in range(m):
+            lo, hi = max(0, p - NEIGHBOURS), min(m, p + NEIGHBOURS + 1)
+            if hi - lo < 3:
+                lo, hi = max(0, min(lo, m - 3)), max(hi, min(m, 3))
+            win = kept_a[lo:hi]
+            med = np.median(r[win], axis=0)
+            i = int(kept_a[p])
+            span = float(np.max(np.abs(t[win] - t[i])))
+            d = float(np.linalg.norm(r[i] - med))
+            if d > MAX_SPEED_MPS * span + 5.0 * sig_h[i] + GROSS_MARGIN_M:
+                gross.append((i, d, span))
+        for i, d, span in gross:
+            reject[i] = (f"{d / 1000:.1f} km from the median of its neighbours within {span:.0f} s "
+                         f"(more than {MAX_SPEED_MPS:g} m/s allows)")
+            counts["fix_gross"] += 1
+        kept_a = np.array([i for i in kept_a.tolist() if i not in reject], int)
+
+    for i in sorted(reject):
+        events.append({"topic": "/fix", "reason": reject[i], "index": i,
+                       "t_s": float(t[i]) if np.isfinite(t[i]) else None})
+    return {k: np.asarray(v)[kept_a] for k, v in fx.items()}
+
+
+def _event_line(e: dict) -> str:
+    if e["topic"] == "/imu":
+        what = (f"sample {e['index']}" if e["n"] == 1 else
+                f"{e['n']} samples {e['index']} to {e['index'] + e['n'] - 1}")
+        when = f"t = {e['t_s']:.6f} s" if e["n"] == 1 else f"t = {e['t_s']:.6f} to {e['t_end_s']:.6f} s"
+        tail = "" if e["reason"] == "duplicate" else "; the smoother bridges the gap"
+        return f"/imu: {what} at {when} dropped, {e['reason']}{tail}"
+    when = f"t = {e['t_s']:.3f} s" if e["t_s"] is not None else "no valid time"
+    return f"/fix: fix {e['index']} at {when} rejected: {e['reason']}"
