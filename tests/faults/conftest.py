@@ -1,7 +1,6 @@
 """Fixtures of the fault suite: one short simulated voyage (and its smoothed solution), shared."""
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import pytest
@@ -9,13 +8,6 @@ import pytest
 #: the fault suite's voyage: 15 min at 10 Hz on the default route (sea state, nav-grade RLG IMU),
 #: a fix every 2 min (sigma 10 m), log speed and heading
 VOYAGE_ARGS = ["default", "--hours", "0.25", "--seed", "3", "--fix-interval", "2min", "--rate", "10", "-q"]
-FIX_SIGMA_M = 10.0
-
-
-def sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
 
 @pytest.fixture(scope="session")
 def voyage_path(tmp_path_factory) -> Path:

@@ -1,0 +1,70 @@
+"""Helpers of the fault suite (imported by its test modules: ``from faultlib import ...``)."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from helpers import node_errors
+
+FIX_SIGMA_M = 10.0
+"""1-sigma per horizontal axis of the fault voyage's fixes, m."""
+Z_MAX = 3.5
+"""A correct solution: every node's north and east error within this many of its own sigmas."""
+
+
+def sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def leftovers(d: Path) -> list[str]:
+    """Temporary files of the atomic writer left in a directory."""
+    return sorted(p.name for p in Path(d).iterdir() if p.name.endswith(".part"))
+
+
+def with_imu(log, t_ns=None, dtheta_rad=None, dv_mps=None):
+    """A copy of a log with other /imu arrays (the ones not given are the log's)."""
+    return dataclasses.replace(log, imu_t_ns=log.imu_t_ns if t_ns is None else t_ns,
+                               imu_dtheta_rad=log.imu_dtheta_rad if dtheta_rad is None else dtheta_rad,
+                               imu_dv_mps=log.imu_dv_mps if dv_mps is None else dv_mps)
+
+
+def with_fixes(log, **cols):
+    """A copy of a log whose fixes have the given columns replaced."""
+    fx = {k: np.array(v, copy=True) for k, v in log.fixes.items()}
+    fx.update(cols)
+    return dataclasses.replace(log, fixes=fx)
+
+
+def fix_cols(log) -> dict:
+    """Copies of the log's fix columns, to change."""
+    return {k: np.array(v, copy=True) for k, v in log.fixes.items()}
+
+
+def normalised_error(sol, truth_log) -> float:
+    """Largest |north or east error| / own sigma over the solution's nodes."""
+    e, i2, _ = node_errors(sol, truth_log)
+    return float(np.max(np.abs(e[:, :2]) / sol.pos_sigma_ned_m[i2][:, :2]))
+
+
+def snapshot(log) -> dict:
+    """Copies of a log's arrays, to show that a function left them alone."""
+    out = {"imu": [np.array(a, copy=True) for a in (log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps)],
+           "warnings": list(log.warnings)}
+    if log.fixes is not None:
+        out["fixes"] = {k: np.array(v, copy=True) for k, v in log.fixes.items()}
+    return out
+
+
+def same_as(log, snap: dict) -> bool:
+    a = [log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps]
+    if not all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, snap["imu"])):
+        return False
+    if log.warnings != snap["warnings"]:
+        return False
+    if "fixes" in snap:
+        return all(np.array_equal(log.fixes[k], v, equal_nan=v.dtype.kind == "f") for k, v in snap["fixes"].items())
+    return True
