@@ -515,6 +515,12 @@ class _Collector:
         self.channels[cid] = (topic, encoding, schema_id)
         kind = None
         if self.topics is None or topic in self.topics:
+            # one topic on several channels (a logger restart, a double subscription) is read as
+            # one; on channels of different encodings it cannot be
+            other = next(((c, e) for c, (t, e, _) in self.channels.items() if t == topic and e != encoding), None)
+            if other is not None:
+                raise LogError(f"{self.path}: topic {topic} is on channels {other[0]} ({other[1]}) and {cid} "
+                               f"({encoding}) of different message encodings; one topic holds one kind of message")
             if encoding == "json":
                 kind = "json"
             elif encoding == _IMU_ENCODING and self.with_imu:
@@ -872,6 +878,11 @@ def _read_stream(f, size: int, col: _Collector) -> None:
                 if op == _OP_CHUNK:
                     pending = (body, pos, set())
                 elif op in (_OP_DATA_END, _OP_FOOTER):
+                    f.seek(size - len(_MAGIC))
+                    if f.read(len(_MAGIC)) != _MAGIC:
+                        col.warnings.append(f"{col.path}: the file is cut after its data (byte {pos + 9 + ln} of "
+                                            f"{size} is the end of the data section): every message was read, "
+                                            f"but its summary and footer are missing")
                     break
                 else:
                     col.record(op, body, 0, ln)
