@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -277,6 +278,10 @@ def _check_number(key: str, v: Any) -> float:
 
 def _coerce(section: str, key: str, v: Any, default: Any) -> Any:
     full = f"{section}.{key}"
+    if key == "speed_kn":  # one speed, or one per leg (its default is a number)
+        if isinstance(v, list):
+            return [_check_number(f"{full}[{i}]", x) for i, x in enumerate(v)]
+        return _check_number(full, v)
     if isinstance(default, bool):
         if not isinstance(v, bool):
             raise _err(full, f"expected true or false, got {v!r}")
@@ -291,10 +296,6 @@ def _coerce(section: str, key: str, v: Any, default: Any) -> Any:
             raise _err(full, f"expected one of {', '.join(allowed)}; got {v!r}")
         return v
     if key == "vertical_sigma_m":
-        return _check_number(full, v)
-    if key == "speed_kn":
-        if isinstance(v, list):
-            return [_check_number(f"{full}[{i}]", x) for i, x in enumerate(v)]
         return _check_number(full, v)
     if isinstance(default, list):
         if not isinstance(v, list):
@@ -333,7 +334,7 @@ def _build_section(section: str, cls: type, raw: dict, base: dict | None = None)
 def from_dict(data: dict, name: str = "scenario", seed: int | None = None) -> Scenario:
     """Validate a scenario given as a dict (the parsed TOML)."""
     data = dict(data)
-    meta = data.pop("scenario", {}) or {}
+    meta = _scenario_meta(data.pop("scenario", {}), name, seed)
     unknown = set(data) - set(SECTIONS)
     if unknown:
         raise _err(sorted(unknown)[0], f"unknown section (known: {', '.join(SECTIONS)})")
@@ -344,15 +345,37 @@ def from_dict(data: dict, name: str = "scenario", seed: int | None = None) -> Sc
         if sec in ("gyro", "accel"):
             presets = GYRO_PRESETS if sec == "gyro" else ACCEL_PRESETS
             pname = raw.get("preset", "perfect") if isinstance(raw, dict) else "perfect"
+            if not isinstance(pname, str):
+                raise _err(f"{sec}.preset", f"expected a string, got {type(pname).__name__} {pname!r}")
             if pname not in presets:
                 raise _err(f"{sec}.preset", f"expected one of {', '.join(presets)}; got {pname!r}")
             base = {"preset": pname, **presets[pname]}
         secs[sec] = _build_section(sec, cls, raw, base)
     if secs["fixes"].vertical_sigma_m is None:  # resolved, so the log's scenario says what was used
         secs["fixes"].vertical_sigma_m = VERTICAL_TO_HORIZONTAL * float(secs["fixes"].sigma_m)
-    sc = Scenario(**secs, name=str(meta.get("name", name)), seed=int(meta.get("seed", 0) if seed is None else seed))
+    sc = Scenario(**secs, name=meta["name"], seed=meta["seed"])
     validate(sc)
     return sc
+
+
+def _scenario_meta(raw: Any, name: str, seed: int | None) -> dict:
+    """The ``[scenario]`` table: ``name`` (string) and ``seed`` (integer >= 0, what
+    :func:`numpy.random.default_rng` takes); the ``seed`` argument overrides the file's."""
+    if not isinstance(raw, dict):
+        raise _err("scenario", f"expected a table [scenario], got {type(raw).__name__}")
+    unknown = sorted(set(raw) - {"name", "seed"})
+    if unknown:
+        raise _err(f"scenario.{unknown[0]}", "unknown key (known: name, seed)")
+    nm = raw.get("name", name)
+    if not isinstance(nm, str):
+        raise _err("scenario.name", f"expected a string, got {type(nm).__name__} {nm!r}")
+    sd = raw.get("seed", 0) if seed is None else seed
+    key = "scenario.seed" if seed is None else "seed"
+    if isinstance(sd, bool) or not isinstance(sd, numbers.Integral):
+        raise _err(key, f"expected a whole number >= 0, got {type(sd).__name__} {sd!r}")
+    if sd < 0:
+        raise _err(key, f"expected a whole number >= 0, got {sd}")
+    return {"name": nm, "seed": int(sd)}
 
 
 def validate(sc: Scenario) -> None:
