@@ -68,3 +68,20 @@ def same_as(log, snap: dict) -> bool:
     if "fixes" in snap:
         return all(np.array_equal(log.fixes[k], v, equal_nan=v.dtype.kind == "f") for k, v in snap["fixes"].items())
     return True
+
+
+def nmea_lines(n: int, lat0: float = 45.0) -> list[str]:
+    """``n`` seconds of a GNSS receiver (ZDA once, then GGA and HDT each second), with checksums."""
+    from ins_fg.io.nmea import nmea_checksum
+
+    def cs(body):
+        return f"${body}*{nmea_checksum(body):02X}"
+
+    out = [cs("GPZDA,120000.00,01,06,2026,00,00")]
+    for k in range(n):
+        hh, mm, ss = 12, k // 60, k % 60
+        lat = lat0 + k * 1e-5
+        dm = f"{int(lat):02d}{(lat - int(lat)) * 60:07.4f}"
+        out.append(cs(f"GPGGA,{hh:02d}{mm:02d}{ss:02d}.00,{dm},N,01000.0000,E,1,08,1.0,10.0,M,0.0,M,,"))
+        out.append(cs(f"HEHDT,{(10 + 0.01 * k) % 360:.2f},T"))
+    return out
