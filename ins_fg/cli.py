@@ -392,16 +392,26 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread: leave signals to the caller
         pass
     try:
-        return _run(a)
+        code = _run(a)
     except KeyboardInterrupt as e:
+        # the signals stay ignored: a second one while the process exits must not kill it mid-way
         signum = getattr(e, "signum", signal.SIGINT)
+        for s in old:
+            signal.signal(s, signal.SIG_IGN)
         print(f"ins-fg {a.cmd}: interrupted by {signal.Signals(signum).name}; the output being written was "
               f"discarded", file=sys.stderr)
         return 128 + int(signum)
-    finally:
-        for s, h in old.items():
-            if h is not None:
-                signal.signal(s, h)
+    except BaseException:
+        _restore(old)
+        raise
+    _restore(old)
+    return code
+
+
+def _restore(old: dict) -> None:
+    for s, h in old.items():
+        if h is not None:
+            signal.signal(s, h)
 
 
 def _run(a: argparse.Namespace) -> int:

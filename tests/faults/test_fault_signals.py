@@ -1,0 +1,82 @@
+"""Ctrl-C and SIGTERM part-way through ``ins-fg simulate``: a clean exit (130 or 143, one line on
+stderr, no traceback), no partial output and no temporary file; an older output survives."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from faultlib import leftovers
+
+ROOT = Path(__file__).resolve().parents[2]
+OLD = b"yesterday's voyage\n"
+
+
+def _start(out: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    # a day at 50 Hz: a minute or so of work, of which the test lets a second or two go by
+    return subprocess.Popen([sys.executable, "-m", "ins_fg", "simulate", "default", "-o", str(out), "--hours", "24",
+                             "--rate", "50", "-q"], cwd=out.parent, env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_for_writing(proc: subprocess.Popen, d: Path, timeout_s: float = 60.0) -> None:
+    """Until the temporary output holds data (the simulation is under way)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        parts = [p for p in d.iterdir() if p.name.endswith(".part")]
+        if parts and parts[0].stat().st_size > 100_000:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"simulate ended before it was interrupted: {proc.communicate()}")
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("simulate wrote nothing within a minute")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("pre_existing", [False, True], ids=["new", "over_old"])
+def test_an_interrupted_simulation_leaves_nothing_behind(tmp_path, sig, pre_existing):
+    out = tmp_path / "voyage.mcap"
+    if pre_existing:
+        out.write_bytes(OLD)
+    proc = _start(out)
+    try:
+        _wait_for_writing(proc, tmp_path)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    err = stderr.decode()
+    assert proc.returncode == 128 + sig, (proc.returncode, err)
+    assert err == f"ins-fg simulate: interrupted by {sig.name}; the output being written was discarded\n"
+    assert stdout == b""
+    assert leftovers(tmp_path) == []
+    assert (out.read_bytes() == OLD) if pre_existing else not out.exists()
+
+
+def test_a_second_signal_does_not_cut_the_clean_up_short(tmp_path):
+    out = tmp_path / "voyage.mcap"
+    proc = _start(out)
+    try:
+        _wait_for_writing(proc, tmp_path)
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    # whichever Python saw first (both may be pending when it next runs a handler) ends it; the
+    # other is ignored
+    name = {130: "SIGINT", 143: "SIGTERM"}[proc.returncode]
+    assert stderr.decode() == f"ins-fg simulate: interrupted by {name}; the output being written was discarded\n"
+    assert leftovers(tmp_path) == [] and not out.exists()
