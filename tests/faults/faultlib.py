@@ -85,3 +85,23 @@ def nmea_lines(n: int, lat0: float = 45.0) -> list[str]:
         out.append(cs(f"GPGGA,{hh:02d}{mm:02d}{ss:02d}.00,{dm},N,01000.0000,E,1,08,1.0,10.0,M,0.0,M,,"))
         out.append(cs(f"HEHDT,{(10 + 0.01 * k) % 360:.2f},T"))
     return out
+
+
+# ------------------------------------------------------------------------------ Hypothesis budget
+def _fuzz_profile():
+    import os
+
+    from hypothesis import HealthCheck, settings
+
+    ci = os.environ.get("CI", "").lower() == "true"
+    settings.register_profile("ins-fg-faults", deadline=None, derandomize=ci, database=None if ci else settings().database,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                                     HealthCheck.filter_too_much],
+                              print_blob=True)
+    return settings.get_profile("ins-fg-faults")
+
+
+FUZZ = _fuzz_profile()
+"""The fault suite's Hypothesis settings: no deadline, derandomised (and no example database) in CI
+(``CI=true``), so that CI is repeatable; each test sets its own ``max_examples`` (the whole fuzz
+part runs in well under a minute)."""
