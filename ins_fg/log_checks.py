@@ -86,8 +86,9 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
     Returns
     -------
     VoyageLog
-        A copy without the rejected samples and fixes (fixes in time order). Its ``warnings``
-        are the log's own followed by one line per event below.
+        A copy without the rejected samples and fixes (fixes in time order; arrays where nothing
+        was dropped are the log's own, not copies). Its ``warnings`` are the log's own followed by
+        one line per event below.
     dict
         ``counts``: ``{KEY: n}`` for every key of :data:`COUNT_KEYS` (samples, fixes or clock
         steps); ``events``: ``[{"topic", "reason", "index", "t_s", ...}]``, one per rejected fix
@@ -143,30 +144,37 @@ def _long_runs(mask: NDArray, min_len: int) -> NDArray:
 
 
 def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel_range_mps2) -> dict:
+    """The /imu checks, channel by channel (no (n, 6) copies: a month-long record is large)."""
     t = np.asarray(log.imu_t_ns, np.int64)
     th, dv = np.asarray(log.imu_dtheta_rad, float), np.asarray(log.imu_dv_mps, float)
     n = len(t)
-    idx = np.arange(n)
-    x = np.hstack([th, dv])                                   # (n, 6)
+    cols = [th[:, 0], th[:, 1], th[:, 2], dv[:, 0], dv[:, 1], dv[:, 2]]
+    q = [Q_DTHETA_RAD] * 3 + [Q_DV_MPS] * 3
+    d = np.diff(t)
 
     # duplicates: a later sample with the time and the increments of an earlier one (a block
-    # written twice); two different samples for one time are caught below, with the order
-    order = np.lexsort((idx, t))
-    same_t = np.r_[False, np.diff(t[order]) == 0]
+    # written twice); two different samples for one time are refused below, with the order
     dup = np.zeros(n, bool)
-    if same_t.any():
-        first = order[np.maximum.accumulate(np.where(~same_t, np.arange(n), 0))]
-        js = np.nonzero(same_t)[0]
-        i, i0 = order[js], first[js]
-        eq = ((x[i] == x[i0]) | (np.isnan(x[i]) & np.isnan(x[i0]))).all(axis=1)
-        dup[i[eq]] = True
+    if not (d > 0).all():
+        order = np.lexsort((np.arange(n), t))
+        same_t = np.r_[False, np.diff(t[order]) == 0]
+        if same_t.any():
+            first = order[np.maximum.accumulate(np.where(~same_t, np.arange(n), 0))]
+            js = np.nonzero(same_t)[0]
+            i, i0 = order[js], first[js]
+            eq = np.ones(len(i), bool)
+            for c in cols:
+                eq &= (c[i] == c[i0]) | (np.isnan(c[i]) & np.isnan(c[i0]))
+            dup[i[eq]] = True
     _drop_event(events, "/imu", "duplicate", dup, t)
     counts["imu_duplicates"] = int(dup.sum())
 
     # time must go forward
     keep = ~dup
-    tk, ik = t[keep], idx[keep]
-    back = np.nonzero(np.diff(tk) <= 0)[0]
+    ik = np.nonzero(keep)[0] if dup.any() else np.arange(n)
+    tk = t[ik]
+    dk = np.diff(tk) if dup.any() else d
+    back = np.nonzero(dk <= 0)[0]
     if len(back):
         j = int(back[0]) + 1
         a, b = int(ik[j - 1]), int(ik[j])
@@ -177,13 +185,14 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                        f"{a} at t = {tk[j - 1] / 1e9:.6f} s ({(tk[j] - tk[j - 1]) / 1e9:+.6f} s)")
 
     # clock steps: a gap of a whole number of seconds
-    d = np.diff(tk)
-    dt_nom = int(np.median(d)) if len(d) else 0
-    if len(d):
-        extra = d - dt_nom
-        whole = np.round(extra / 1e9)
-        step = (whole >= CLOCK_STEP_MIN_S) & (np.abs(extra - whole * 1e9) <= 0.5 * dt_nom)
-        for j in np.nonzero(step)[0].tolist():
+    dt_nom = int(np.median(_sub(dk))) if len(dk) else 0
+    if len(dk):
+        extra = dk - dt_nom
+        cand = np.nonzero(extra >= CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)[0]
+        whole = np.round(extra[cand] / 1e9)
+        for j, w in zip(cand.tolist(), whole.tolist()):
+            if w < CLOCK_STEP_MIN_S or abs(extra[j] - w * 1e9) > 0.5 * dt_nom:
+                continue
             i = int(ik[j + 1])
             counts["imu_clock_steps"] += 1
             events.append({"topic": "/imu", "reason": "clock step", "index": i, "t_s": float(tk[j + 1] / 1e9),
@@ -192,41 +201,53 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                                       f"t = {tk[j + 1] / 1e9:.6f} s (a leap second or a logger clock reset?); "
                                       f"kept as a gap"})
 
-    nonfinite = keep & ~np.isfinite(x).all(axis=1)
+    total = cols[0] + cols[1]  # NaN and Inf carry into the sum (column by column: a row-wise
+    for c in cols[2:]:         # reduction over six values is slow in numpy)
+        total += c
+    nonfinite = ~np.isfinite(total)
+    del total
+    nonfinite &= keep
     _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t)
     counts["imu_nonfinite"] = int(nonfinite.sum())
     keep &= ~nonfinite
 
-    # frozen output and saturated axes, on an IMU whose output moves
-    q = np.array([Q_DTHETA_RAD] * 3 + [Q_DV_MPS] * 3)
-    tol = 1.5 * q
-    xk = x[keep]
-    ik = idx[keep]
+    # frozen output, on an IMU whose output moves: a sample within one count (every channel) of
+    # the one before it starts or extends a flat run; the run's first sample is the last good
+    # output, its repeats (all within one count of it) are frozen. Runs are sought on the
+    # liveliest channel, then checked on all six.
     frozen = np.zeros(n, bool)
-    if len(xk) > 2 and (np.median(np.abs(np.diff(xk, axis=0)), axis=0) / q).max() > ALIVE_MIN_COUNTS:
-        # a sample equal (within one count, every channel) to the one before it starts or extends a
-        # flat run; the run's first sample is the last good output, its repeats are frozen
-        flat = np.r_[False, (np.abs(np.diff(xk, axis=0)) <= tol).all(axis=1)]
-        fr = np.zeros(len(xk), bool)
-        for a, b in _runs(flat):
-            anchor = xk[a - 1]
-            seg = (np.abs(xk[a:b] - anchor) <= tol).all(axis=1)
-            if seg.all() and b - a + 1 >= FROZEN_MIN_SAMPLES:
-                fr[a:b] = True
-        frozen[ik[fr]] = True
+    every = keep.all()
+    ik = np.arange(n) if every else np.nonzero(keep)[0]
+    if len(ik) > 2:
+        kept = cols if every else [c[ik] for c in cols]
+        lively = [float(np.median(np.abs(np.diff(_sub(c))))) / qc for c, qc in zip(kept, q)]
+        L = int(np.argmax(lively))
+        if lively[L] > ALIVE_MIN_COUNTS:
+            step_l = np.diff(kept[L])
+            np.abs(step_l, out=step_l)
+            flat = np.r_[False, step_l <= 1.5 * q[L]]
+            del step_l
+            for a, b in _runs(flat):
+                if b - a + 1 < FROZEN_MIN_SAMPLES:
+                    continue
+                if all((np.abs(c[a:b] - c[a - 1]) <= 1.5 * qc).all() for c, qc in zip(kept, q)):
+                    frozen[ik[a:b]] = True
+        del kept
     _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t)
+    keep &= ~frozen
+
+    # a saturated axis: a sample's rate (its increment over the nominal interval) at the full scale
     saturated = np.zeros(n, bool)
-    if gyro_range_dps or accel_range_mps2:
-        # a sample's rate on an axis (its increment over the nominal interval) at the full scale
-        dt_s = np.full(n, dt_nom / 1e9)
-        lim = np.array([gyro_range_dps * DEG if gyro_range_dps else np.inf] * 3
-                       + [accel_range_mps2 if accel_range_mps2 else np.inf] * 3)
-        with np.errstate(invalid="ignore"):
-            saturated = keep & ~frozen & (np.abs(x) / dt_s[:, None] >= (1.0 - SATURATED_REL_TOL) * lim).any(axis=1)
+    lims = [gyro_range_dps * DEG if gyro_range_dps else None] * 3 + [accel_range_mps2] * 3
+    for c, lim in zip(cols, lims):
+        if lim:
+            with np.errstate(invalid="ignore"):
+                saturated |= np.abs(c) >= (1.0 - SATURATED_REL_TOL) * lim * (dt_nom / 1e9)
+    saturated &= keep
     _drop_event(events, "/imu", "saturated axis (at the sensor's full scale)", saturated, t)
+    keep &= ~saturated
     counts["imu_frozen"] = int(frozen.sum())
     counts["imu_saturated"] = int(saturated.sum())
-    keep &= ~frozen & ~saturated
     if keep.sum() < 2:
         raise LogError(f"{log.path}: /imu: {int(keep.sum())} of its {n} samples left after the checks "
                        f"(samples 0 to {n - 1}, t = {t[0] / 1e9:.6f} to {t[-1] / 1e9:.6f} s): "
@@ -234,6 +255,11 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     if keep.all():
         return {}
     return {"imu_t_ns": t[keep], "imu_dtheta_rad": th[keep], "imu_dv_mps": dv[keep]}
+
+
+def _sub(x: NDArray, m: int = 200_000) -> NDArray:
+    """An evenly strided subsample of at most about ``m`` values (for a median of a long record)."""
+    return x[:: max(1, len(x) // m)]
 
 
 def _drop_event(events: list, topic: str, reason: str, mask: NDArray, t_ns: NDArray) -> None:

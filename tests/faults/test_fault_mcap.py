@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 import ins_fg.io.mcap_log as ml
 from ins_fg.cli import main
 from ins_fg.errors import LogError
-from ins_fg.io.mcap_log import LogWriter, read_log
+from ins_fg.io.mcap_log import read_log
 from ins_fg.log_checks import check_log
 
 from faultlib import sha256
