@@ -105,7 +105,7 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
     events: list[dict] = []
     changes: dict = {}
     meta = log.metadata.get(RANGE_METADATA, {})
-    rng = []
+    ranges = []
     for key, v in (("gyro_range_dps", gyro_range_dps), ("accel_range_mps2", accel_range_mps2)):
         if v is None and key in meta:
             try:
@@ -114,9 +114,9 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
                 raise LogError(f"{log.path}: metadata {RANGE_METADATA}/{key} = {meta[key]!r} is not a number") from None
         if v is not None and not (np.isfinite(v) and v > 0):
             raise LogError(f"{log.path}: {key} = {v!r}: expected a positive number")
-        rng.append(v)
+        ranges.append(v)
     if log.imu_t_ns is not None and len(log.imu_t_ns):
-        changes.update(_check_imu(log, counts, events, *rng))
+        changes.update(_check_imu(log, counts, events, *ranges))
     if log.fixes is not None and len(log.fixes.get("t_s", ())):
         changes["fixes"] = _check_fixes(log, counts, events)
     lines = [e["warning"] if e["reason"] == "clock step" else _event_line(e) for e in events]

@@ -506,6 +506,7 @@ class _Collector:
         self.warnings: list[str] = []
         self.resolve = None  # streaming: reads the Schema and Channel records of skipped chunks
         self.bad_chunks: list[str] = []
+        self.summary_note = ""  # why the summary was not used, where it is damaged
 
     # ------------------------------------------------------------------ channels
     def add_schema(self, sid: int, name: str, encoding: str) -> None:
@@ -767,17 +768,43 @@ def _read_indexed(f, size: int, col: _Collector) -> bool:
     from mcap.exceptions import McapError
     from mcap.reader import SeekingReader
 
+    import zlib
+
     if size < 2 * len(_MAGIC) + 29:
         return False
-    f.seek(size - len(_MAGIC))
-    if f.read(len(_MAGIC)) != _MAGIC:
+    f.seek(size - len(_MAGIC) - 29)
+    tail = f.read(29 + len(_MAGIC))
+    if tail[29:] != _MAGIC:
         return False
+    op, ln = _REC.unpack_from(tail, 0)
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", tail, 9)
+    if op != _OP_FOOTER or ln != 20 or summary_start == 0:
+        return False
+    foot = size - len(_MAGIC) - 29
+    if not len(_MAGIC) <= summary_start <= foot:
+        col.summary_note = f"the footer puts the summary at byte {summary_start}, outside the file"
+        return False
+    if summary_crc:
+        # the summary drives every seek: a damaged one must not be used (its CRC runs from the
+        # summary's start through the footer's summary_offset_start field)
+        f.seek(summary_start)
+        crc = zlib.crc32(f.read(foot + 9 + 16 - summary_start))
+        if crc != summary_crc:
+            col.summary_note = (f"the summary section (bytes {summary_start} to {foot}) fails its CRC "
+                                f"({crc:#010x}, the footer says {summary_crc:#010x})")
+            return False
     try:
         f.seek(0)
         rd = SeekingReader(f)
         summ = rd.get_summary()
         if summ is None or not summ.chunk_indexes:
             return False
+        for ci in summ.chunk_indexes:
+            if not (len(_MAGIC) <= ci.chunk_start_offset
+                    and ci.chunk_start_offset + ci.chunk_length + ci.message_index_length <= summary_start):
+                col.summary_note = (f"the chunk index puts a chunk of {ci.chunk_length} bytes at byte "
+                                    f"{ci.chunk_start_offset}, outside the data section")
+                return False
         if summ.statistics is not None and summ.statistics.metadata_count > len(summ.metadata_indexes):
             return False  # metadata the summary does not index: only a full pass finds it
         meta = {m.name: dict(m.metadata) for m in rd.iter_metadata()}
@@ -789,9 +816,9 @@ def _read_indexed(f, size: int, col: _Collector) -> bool:
     for cid, ch in summ.channels.items():
         col.add_channel(cid, ch.topic, ch.message_encoding, ch.schema_id)
     col.imu_samples_hint = size // 28
-    if summ.statistics is not None:
-        col.imu_blocks_hint = sum(n for c, n in summ.statistics.channel_message_counts.items()
-                                  if col.kind.get(c) == "imu")
+    if summ.statistics is not None:  # a hint only: no more blocks than the file has room for
+        col.imu_blocks_hint = min(size // _IMU_HDR.size, sum(n for c, n in summ.statistics.channel_message_counts.items()
+                                                             if col.kind.get(c) == "imu"))
     chunks = sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset)
     col.earliest = min(c.message_start_time for c in chunks)
     for ci in chunks:
@@ -1099,8 +1126,11 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
             raise LogError(f"{p}: not an MCAP file (bad magic {head!r})")
         size = p.stat().st_size
         if not _read_indexed(f, size, col):
+            note = col.summary_note
             col = _Collector(p, topics, with_imu)
             _read_stream(f, size, col)
+            if note:
+                col.warnings.append(f"{p}: {note}; the file was read front to back instead")
     start, source = _time_base(col, start_ns)
     nav: dict[str, NavSeries] = {}
     json_recs: dict[str, list[dict]] = {}

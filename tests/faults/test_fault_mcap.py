@@ -7,6 +7,7 @@ nothing lost that was whole); the input file is never modified.
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -244,3 +245,79 @@ def test_one_topic_on_channels_of_different_encodings_is_refused(tmp_path):
                             ("b", "/fix", "ins_fg.imu_block.v1", "ins_fg.ImuBlock", [(int(t[0]), blk)])], s0)
     with pytest.raises(LogError, match=r"/fix.* channels .* encodings"):
         read_log(p)
+
+
+# ------------------------------------------------------------------------------ the summary section
+def _footer(data: bytes) -> tuple[int, int, int]:
+    """(footer offset, summary start, summary CRC) of a complete MCAP file."""
+    at = len(data) - 8 - 29
+    start, _, crc = struct.unpack_from("<QQI", data, at + 9)
+    return at, start, crc
+
+
+def _summary_channel_topic_at(data: bytes, topic: bytes) -> int:
+    _, start, _ = _footer(data)
+    return data.index(topic, start)
+
+
+def test_a_damaged_summary_is_not_trusted_the_file_is_read_front_to_back(voyage_path, voyage_log, tmp_path):
+    """A flipped bit in the summary's /imu Channel record once lost /imu without a word."""
+    data = bytearray(voyage_path.read_bytes())
+    data[_summary_channel_topic_at(bytes(data), b"/imu") + 3] ^= 0x02          # "/imu" -> "/imw"
+    p = tmp_path / "summary.mcap"
+    p.write_bytes(bytes(data))
+    log = _read(p)
+    assert len(log.warnings) == 1 and "summary section" in log.warnings[0] and "fails its CRC" in log.warnings[0]
+    assert np.array_equal(log.imu_t_ns, voyage_log.imu_t_ns) and _counts(log) == _counts(voyage_log)
+
+
+@pytest.mark.parametrize("what", ["chunk index", "statistics"])
+def test_a_summary_without_crc_is_still_checked_against_the_file(voyage_path, voyage_log, tmp_path, what):
+    """With no summary CRC (0: allowed by MCAP), a chunk index outside the file falls back to the
+    stream, and an absurd message count is only a hint (it once asked for terabytes)."""
+    from mcap.records import Statistics
+
+    data = bytearray(voyage_path.read_bytes())
+    at, start, _ = _footer(bytes(data))
+    struct.pack_into("<I", data, at + 9 + 16, 0)
+    s = _summary(voyage_path)
+    if what == "chunk index":
+        ci = sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset)[2]
+        key = struct.pack("<QQQ", ci.message_start_time, ci.message_end_time, ci.chunk_start_offset)
+        i = data.index(key, start)
+        struct.pack_into("<Q", data, i + 16, 2**40)                           # chunk start offset
+    else:
+        imu = next(c for c, ch in s.channels.items() if ch.topic == "/imu")
+        assert isinstance(s.statistics, Statistics)
+        n = s.statistics.channel_message_counts[imu]
+        i = data.index(struct.pack("<HQ", imu, n), start)
+        struct.pack_into("<Q", data, i + 2, 2**60)
+    p = tmp_path / "nocrc.mcap"
+    p.write_bytes(bytes(data))
+    log = _read(p)
+    if what == "chunk index":
+        assert any("outside the data section" in w and "read front to back" in w for w in log.warnings)
+    assert _counts(log) == _counts(voyage_log) and np.array_equal(log.imu_dv_mps, voyage_log.imu_dv_mps)
+
+
+def test_single_bit_flips_across_a_whole_log_never_pass_in_silence(tmp_path):
+    """Every 5th byte of a small log, one bit flipped: a LogError, or a log that is either the
+    original or says what it lost."""
+    from test_fuzz import _small_log
+
+    src = tmp_path / "small.mcap"
+    _small_log(src)
+    ref = read_log(src)
+    data = src.read_bytes()
+    p = tmp_path / "flip.mcap"
+    for i in range(0, len(data), 5):
+        b = bytearray(data)
+        b[i] ^= 0x10
+        p.write_bytes(bytes(b))
+        r = _read(p)
+        if isinstance(r, LogError) or r.warnings:
+            continue
+        assert np.array_equal(r.imu_t_ns, ref.imu_t_ns) and np.array_equal(r.imu_dtheta_rad, ref.imu_dtheta_rad), i
+        assert all(np.array_equal(r.fixes[k], ref.fixes[k]) for k in ref.fixes), i
+        assert r.json_topics == ref.json_topics and set(r.nav) == set(ref.nav), i
+        assert all(np.array_equal(r.nav[t].lat_deg, ref.nav[t].lat_deg) for t in r.nav), i

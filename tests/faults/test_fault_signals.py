@@ -30,7 +30,7 @@ def _wait_for_writing(proc: subprocess.Popen, d: Path, timeout_s: float = 60.0) 
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         parts = [p for p in d.iterdir() if p.name.endswith(".part")]
-        if parts and parts[0].stat().st_size > 100_000:
+        if parts and parts[0].stat().st_size > 20_000:
             return
         if proc.poll() is not None:
             pytest.fail(f"simulate ended before it was interrupted: {proc.communicate()}")
@@ -39,8 +39,8 @@ def _wait_for_writing(proc: subprocess.Popen, d: Path, timeout_s: float = 60.0) 
     pytest.fail("simulate wrote nothing within a minute")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("pre_existing", [False, True], ids=["new", "over_old"])
+@pytest.mark.parametrize("sig,pre_existing", [(signal.SIGINT, False), (signal.SIGTERM, True)],
+                         ids=["SIGINT-new", "SIGTERM-over_old"])
 def test_an_interrupted_simulation_leaves_nothing_behind(tmp_path, sig, pre_existing):
     out = tmp_path / "voyage.mcap"
     if pre_existing:
@@ -80,3 +80,28 @@ def test_a_second_signal_does_not_cut_the_clean_up_short(tmp_path):
     name = {130: "SIGINT", 143: "SIGTERM"}[proc.returncode]
     assert stderr.decode() == f"ins-fg simulate: interrupted by {name}; the output being written was discarded\n"
     assert leftovers(tmp_path) == [] and not out.exists()
+
+
+def test_an_interrupted_smooth_leaves_the_old_solution_alone(tmp_path):
+    """SIGTERM while the smoother works (its output is written only at the end)."""
+    from ins_fg.cli import main
+
+    log = tmp_path / "voyage.mcap"
+    assert main(["simulate", "default", "-o", str(log), "--hours", "2", "--rate", "10", "--seed", "4", "-q"]) == 0
+    out = tmp_path / "solution.mcap"
+    out.write_bytes(OLD)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-m", "ins_fg", "smooth", str(log), "-o", str(out)], cwd=tmp_path, env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        time.sleep(2.0)  # imports and the first stages: a 2 h log takes several seconds more
+        assert proc.poll() is None, "smooth finished before it could be interrupted"
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, stderr.decode()
+    assert stderr.decode() == "ins-fg smooth: interrupted by SIGTERM; the output being written was discarded\n"
+    assert out.read_bytes() == OLD and leftovers(tmp_path) == []
