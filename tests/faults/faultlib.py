@@ -105,3 +105,21 @@ FUZZ = _fuzz_profile()
 """The fault suite's Hypothesis settings: no deadline, derandomised (and no example database) in CI
 (``CI=true``), so that CI is repeatable; each test sets its own ``max_examples`` (the whole fuzz
 part runs in well under a minute)."""
+
+
+def small_log(path: Path) -> None:
+    """Every kind of record in a few kB: nav, fixes, JSON aids, /imu blocks, metadata."""
+    from ins_fg.io.mcap_log import LogWriter
+
+    s0 = 1_780_000_000_000_000_000
+    rng = np.random.default_rng(8)
+    with LogWriter(path, s0) as w:
+        t = np.arange(1, 41, dtype=np.int64) * 100_000_000
+        w.write_imu(t, rng.integers(-9000, 9000, (40, 3)), rng.integers(-90000, 90000, (40, 3)), block=10)
+        tn = np.array([1, 2, 3], np.int64) * 1_000_000_000
+        w.write_nav("/ins/nav", tn, [45.0] * 3, [10.0] * 3, [0.0] * 3, [[1.0, 0.0, 0.0]] * 3, [[0.0, 0.0, 90.0]] * 3)
+        w.write_fixes("/fix", tn, [45.0] * 3, [10.0] * 3, [0.0] * 3, np.repeat(np.eye(3)[None] * 25.0, 3, 0), "gnss")
+        w.write_json("/log", "ins_fg.LogSpeed", tn, [{"t_s": k + 1.0, "kind": "em", "vel_fwd_mps": 5.0,
+                                                     "vel_stbd_mps": None, "sigma_mps": 0.1}
+                                                    for k in range(3)])
+        w.add_metadata("ins_fg.run", {"start_ns": str(s0), "seed": "1"})

@@ -20,7 +20,7 @@ from ins_fg.errors import LogError
 from ins_fg.io.mcap_log import read_log
 from ins_fg.log_checks import check_log
 
-from faultlib import sha256
+from faultlib import sha256, small_log
 
 TOPICS = ("/fix", "/truth/fix", "/log", "/heading", "/imu", "/truth/nav", "/ins/nav")
 
@@ -303,10 +303,8 @@ def test_a_summary_without_crc_is_still_checked_against_the_file(voyage_path, vo
 def test_single_bit_flips_across_a_whole_log_never_pass_in_silence(tmp_path):
     """Every 5th byte of a small log, one bit flipped: a LogError, or a log that is either the
     original or says what it lost."""
-    from test_fuzz import _small_log
-
     src = tmp_path / "small.mcap"
-    _small_log(src)
+    small_log(src)
     ref = read_log(src)
     data = src.read_bytes()
     p = tmp_path / "flip.mcap"

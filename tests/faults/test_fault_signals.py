@@ -39,6 +39,21 @@ def _wait_for_writing(proc: subprocess.Popen, d: Path, timeout_s: float = 60.0) 
     pytest.fail("simulate wrote nothing within a minute")
 
 
+def _wait_for_handler(proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    """Until the process catches SIGTERM (the CLI's handler is in place; Linux /proc)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        try:
+            status = Path(f"/proc/{proc.pid}/status").read_text()
+        except FileNotFoundError:
+            break
+        caught = int(next(ln.split()[1] for ln in status.splitlines() if ln.startswith("SigCgt:")), 16)
+        if caught >> (signal.SIGTERM - 1) & 1:
+            return
+        time.sleep(0.02)
+    pytest.fail(f"the CLI never installed its SIGTERM handler: {proc.poll()}")
+
+
 @pytest.mark.parametrize("sig,pre_existing", [(signal.SIGINT, False), (signal.SIGTERM, True)],
                          ids=["SIGINT-new", "SIGTERM-over_old"])
 def test_an_interrupted_simulation_leaves_nothing_behind(tmp_path, sig, pre_existing):
@@ -94,8 +109,9 @@ def test_an_interrupted_smooth_leaves_the_old_solution_alone(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "ins_fg", "smooth", str(log), "-o", str(out)], cwd=tmp_path, env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        time.sleep(2.0)  # imports and the first stages: a 2 h log takes several seconds more
-        assert proc.poll() is None, "smooth finished before it could be interrupted"
+        _wait_for_handler(proc)
+        time.sleep(0.5)  # into the imports and the first stages: a 2 h log takes several seconds more
+        assert proc.poll() is None, f"smooth finished before it could be interrupted: {proc.communicate()}"
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=30)
     finally:

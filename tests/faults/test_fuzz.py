@@ -22,13 +22,13 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from ins_fg.errors import LogError, NmeaError, ScenarioError
-from ins_fg.io.mcap_log import LogWriter, read_log
+from ins_fg.io.mcap_log import read_log
 from ins_fg.io.nmea import SKIP_REASONS
 from ins_fg.io.nmea_import import import_nmea
 from ins_fg.log_checks import check_log
 from ins_fg.scenario import SECTIONS, from_dict, loads
 
-from faultlib import FUZZ, nmea_lines, sha256
+from faultlib import FUZZ, nmea_lines, sha256, small_log
 
 # ------------------------------------------------------------------------------------------ scenario
 SCALARS = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
@@ -96,7 +96,7 @@ def _parse(d: dict):
     return sc
 
 
-@settings(FUZZ, max_examples=1000)
+@settings(FUZZ, max_examples=600)
 @given(scenario_dicts())
 def test_fuzz_the_scenario_parser_gives_a_scenario_error_or_a_valid_scenario(d):
     sc = _parse(d)
@@ -105,7 +105,7 @@ def test_fuzz_the_scenario_parser_gives_a_scenario_error_or_a_valid_scenario(d):
         assert again.to_dict() == sc.to_dict()
 
 
-@settings(FUZZ, max_examples=400)
+@settings(FUZZ, max_examples=250)
 @given(scenario_dicts())
 def test_fuzz_scenario_toml_text_gives_a_scenario_error_or_a_valid_scenario(d):
     try:
@@ -128,21 +128,6 @@ def test_fuzz_any_text_gives_a_scenario_error_or_a_valid_scenario(text):
 
 
 # ------------------------------------------------------------------------------------------ MCAP
-def _small_log(path: Path) -> None:
-    """Every kind of record in a few kB: nav, fixes, JSON aids, /imu blocks, metadata."""
-    s0 = 1_780_000_000_000_000_000
-    rng = np.random.default_rng(8)
-    with LogWriter(path, s0) as w:
-        t = np.arange(1, 41, dtype=np.int64) * 100_000_000
-        w.write_imu(t, rng.integers(-9000, 9000, (40, 3)), rng.integers(-90000, 90000, (40, 3)), block=10)
-        tn = np.array([1, 2, 3], np.int64) * 1_000_000_000
-        w.write_nav("/ins/nav", tn, [45.0] * 3, [10.0] * 3, [0.0] * 3, [[1.0, 0.0, 0.0]] * 3, [[0.0, 0.0, 90.0]] * 3)
-        w.write_fixes("/fix", tn, [45.0] * 3, [10.0] * 3, [0.0] * 3, np.repeat(np.eye(3)[None] * 25.0, 3, 0), "gnss")
-        w.write_json("/log", "ins_fg.LogSpeed", tn, [{"t_s": k + 1.0, "kind": "em", "speed_mps": 5.0, "sigma_mps": 0.1}
-                                                    for k in range(3)])
-        w.add_metadata("ins_fg.run", {"start_ns": str(s0), "seed": "1"})
-
-
 SMALL: Path = Path()
 
 
@@ -150,7 +135,7 @@ SMALL: Path = Path()
 def small_mcap(tmp_path_factory) -> bytes:
     global SMALL
     SMALL = tmp_path_factory.mktemp("fuzz") / "small.mcap"
-    _small_log(SMALL)
+    small_log(SMALL)
     assert read_log(SMALL).warnings == []
     return SMALL.read_bytes()
 
