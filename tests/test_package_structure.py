@@ -113,8 +113,8 @@ def _rank(name: str) -> int | None:
         return 1
     if name in ("ins_fg.smoothing.solver", "ins_fg.smoothing.aiding", "ins_fg.smoothing.solution"):
         return 2
-    if name == "ins_fg.smoothing.dispatch":
-        return 4  # picks a problem: above them all
+    if name in ("ins_fg.smoothing.dispatch", "ins_fg.smoothing.dead_reckoning"):
+        return 4  # picks or drives a problem: above them all
     if name.startswith("ins_fg.smoothing."):
         return 3  # a problem: raw_imu, ins_output, ...
     if name == "ins_fg.smoother":

@@ -245,7 +245,7 @@ def holdout_smoothing(aid_log: VoyageLog, work_dir: str | Path, cfg=None, opts=N
     ``summary`` (the smoother's), and the per-fix errors ``smoothed_err_m``, ``dr_err_m`` with
     ``held_t_s``.
     """
-    from ..smoother import SmootherConfig
+    from .config import SmootherConfig
     from .ins_output import InsOutputOptions, smooth_ins_output
 
     fx = aid_log.fixes
