@@ -261,13 +261,38 @@ def _nav_arrays(log: VoyageLog) -> dict:
                              f"{t[i - 1]:.3f} s)")
     lat, lon, h = nav.lat_deg[ok] * DEG, nav.lon_deg[ok] * DEG, nav.height_m[ok]
     r = frames.ecef_from_lla(lat, lon, h)
-    C_en = frames.C_en(lat, lon)
     v_n = nav.vel_ned_mps[ok]
-    v_e = np.einsum("nij,nj->ni", C_en, v_n)
+    v_e = _ned_to_ecef(lat, lon, v_n)
     rpy = nav.rpy_deg[ok] * DEG
-    C_nb = frames.C_nb_from_rpy(rpy[:, 0], rpy[:, 1], rpy[:, 2])
-    return {"t": t, "lat": lat, "lon": lon, "h": h, "r": r, "v_e": v_e, "v_n": v_n, "C_en": C_en, "C_nb": C_nb,
-            "C_eb": C_en @ C_nb, "rpy": rpy, "dropped": dropped}
+    # attitude matrices only where they are needed (C_nb_at, C_eb_at): a month of 1 Hz output
+    # would hold 2.6 M of each
+    return {"t": t, "lat": lat, "lon": lon, "h": h, "r": r, "v_e": v_e, "v_n": v_n, "rpy": rpy, "dropped": dropped}
+
+
+def _ned_to_ecef(lat_rad: NDArray, lon_rad: NDArray, v_n: NDArray) -> NDArray:
+    """NED vectors (n, 3) at geodetic positions -> ECEF, without forming the (n, 3, 3) matrices."""
+    sl, cl, so, co = np.sin(lat_rad), np.cos(lat_rad), np.sin(lon_rad), np.cos(lon_rad)
+    n_, e_, d_ = v_n[:, 0], v_n[:, 1], v_n[:, 2]
+    return np.stack([-sl * co * n_ - so * e_ - cl * co * d_, -sl * so * n_ + co * e_ - cl * so * d_, cl * n_ - sl * d_],
+                    axis=1)
+
+
+def _ecef_to_ne(lat_rad: NDArray, lon_rad: NDArray, v_e: NDArray) -> NDArray:
+    """North and east components (n, 2) of ECEF vectors at geodetic positions."""
+    sl, cl, so, co = np.sin(lat_rad), np.cos(lat_rad), np.sin(lon_rad), np.cos(lon_rad)
+    x, y, z = v_e[:, 0], v_e[:, 1], v_e[:, 2]
+    return np.stack([-sl * co * x - sl * so * y + cl * z, -so * x + co * y], axis=1)
+
+
+def C_nb_at(nav: dict, idx: NDArray) -> NDArray:
+    """The INS's hull attitude (n, 3, 3), body to its NED, at output samples ``idx``."""
+    rpy = nav["rpy"][idx]
+    return frames.C_nb_from_rpy(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+
+
+def C_eb_at(nav: dict, idx: NDArray) -> NDArray:
+    """The INS's hull attitude (n, 3, 3), body to ECEF, at output samples ``idx``."""
+    return frames.C_en(nav["lat"][idx], nav["lon"][idx]) @ C_nb_at(nav, idx)
 
 
 TURN_RATE_MAX_RADPS = 0.02
@@ -282,8 +307,8 @@ def _jumps(nav: dict, thr_m: float) -> tuple[NDArray, NDArray]:
     dt = np.diff(t)
     pred = 0.5 * (nav["v_e"][1:] + nav["v_e"][:-1]) * dt[:, None]
     jump_e = np.diff(nav["r"], axis=0) - pred
-    jump_n = np.einsum("nji,nj->ni", nav["C_en"][1:], jump_e)
-    jump_n[:, 2] = 0.0
+    jump_n = np.zeros_like(jump_e)
+    jump_n[:, :2] = _ecef_to_ne(nav["lat"][1:], nav["lon"][1:], jump_e)
     speed = np.linalg.norm(nav["v_n"][1:, :2], axis=1)
     lim = thr_m + speed * TURN_RATE_MAX_RADPS**2 * dt**3 / 12.0
     big = np.nonzero(np.hypot(jump_n[:, 0], jump_n[:, 1]) > lim)[0]
@@ -435,7 +460,7 @@ class InsOutputProblem:
             from ..ins.platform import damping_gains
 
             damping = damping_gains(o.damping_ratio, o.damping_k2, float(nav["lat"][0]))
-        self.inp = em.nav_inputs(t[g_idx] - t[0], nav["r"][g_idx], v_s, nav["C_eb"][g_idx], o.ins_type, o.azimuth,
+        self.inp = em.nav_inputs(t[g_idx] - t[0], nav["r"][g_idx], v_s, C_eb_at(nav, g_idx), o.ins_type, o.azimuth,
                                  damping=damping, height_tau_s=o.height_tau_s)
         # aids
         self.log_recs = log.json_topics.get("/log") if cfg.use_log else None
@@ -618,7 +643,7 @@ class InsOutputProblem:
         # the INS's hull axes and velocity at each sample (interpolated output)
         t = nav["t"]
         j = np.clip(np.searchsorted(t, lt), 0, len(t) - 1)
-        C_eb = nav["C_eb"][j]
+        C_eb = C_eb_at(nav, j)
         v_e = np.stack([np.interp(lt, t, nav["v_e"][:, a]) for a in range(3)], 1)
         C_ew, C_nw, _ = self._node_frames(node)
         C_wb = np.swapaxes(C_ew, -1, -2) @ C_eb
@@ -1103,7 +1128,7 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
     # attitude: phi = psi + dtheta(dr), C_nb,true = exp(phi) C_nb,ins
     out = em.outputs(_inputs_at(pb, k), X[:, :em.N_STATES])
     phi = out["phi_ned_rad"]
-    C_nb_corr = exp_so3(phi) @ nav["C_nb"][s]
+    C_nb_corr = exp_so3(phi) @ C_nb_at(nav, s)
     C_eb = frames.C_en(lat_c, lon_c) @ C_nb_corr
     # sigmas: map the node covariance
     Hr = np.zeros((N, 3, lay.d))
