@@ -747,9 +747,10 @@ class InsOutputProblem:
         Ai, Aj, As, r0 = self.between
         i = np.arange(lo, hi - 1)
         if len(i):
-            b = r0[i] + np.einsum("nij,nj->ni", Ai[i], X[i]) + np.einsum("nij,nj->ni", Aj[i], X[i + 1]) + \
-                np.einsum("nij,j->ni", As[i], th)
-            out.append(("between", np.c_[i, i + 1, np.full(len(i), sv.STATIC)], [Ai[i], Aj[i], As[i]], b))
+            sl, sl1 = slice(lo, hi - 1), slice(lo + 1, hi)  # views, not copies: a month is 43k intervals
+            b = r0[sl] + np.einsum("nij,nj->ni", Ai[sl], X[sl]) + np.einsum("nij,nj->ni", Aj[sl], X[sl1]) + \
+                np.einsum("nij,j->ni", As[sl], th)
+            out.append(("between", np.c_[i, i + 1, np.full(len(i), sv.STATIC)], [Ai[sl], Aj[sl], As[sl]], b))
         if lo == 0:
             xs = self.x_prior_sigma
             out.append(("prior", np.array([[0]]), [np.diag(1.0 / xs)[None]], (X[0] / xs)[None]))

@@ -146,22 +146,23 @@ def augment(blocks: list, space: Space, lo: int) -> list:
             A[:, :, D:] = A_st
             out.append((kind, np.full((m, 1), lo), [A], b))
             continue
+        extra = P if kind == "between" else 0  # a between factor also gets the tie rows
         newA = []
         for i, c in enumerate(node):
-            A = np.zeros((m, r, D + P))
-            A[:, :, :D] = As[c]
+            A = np.zeros((m, r + extra, D + P))
+            A[:, :r, :D] = As[c]
             if i == 0 and A_st is not None:
-                A[:, :, D:] = A_st
+                A[:, :r, D:] = A_st
             newA.append(A)
         keys2 = keys[:, node]
-        if kind == "between":
+        if extra:
             tie = 1.0 / (STATIC_TIE * space.static_scale)
-            Ti = np.zeros((m, P, D + P))
-            Tj = np.zeros((m, P, D + P))
-            Ti[:, :, D:] = -np.diag(tie)
-            Tj[:, :, D:] = np.diag(tie)
-            newA = [np.concatenate([newA[0], Ti], axis=1), np.concatenate([newA[1], Tj], axis=1)]
-            b = np.concatenate([b, np.zeros((m, P))], axis=1)
+            idx = np.arange(P)
+            newA[0][:, r + idx, D + idx] = -tie
+            newA[1][:, r + idx, D + idx] = tie
+            b2 = np.zeros((m, r + P))
+            b2[:, :r] = b
+            b = b2
         out.append((kind, keys2, newA, b))
     return out
 
@@ -235,8 +236,11 @@ def graph(blocks: list, space: Space, lo: int, n: int):
             parts_j.append(Pj)
             parts_b.append(Pb)
     s = space.scale[None, None, :]
-    A_i = np.concatenate(parts_i, axis=1) * s
-    A_j = np.concatenate(parts_j, axis=1) * s
+    A_i = np.concatenate(parts_i, axis=1)
+    A_i *= s
+    A_j = np.concatenate(parts_j, axis=1)
+    A_j *= s
+    del parts_i, parts_j
     B = -np.concatenate(parts_b, axis=1)
     mdl = gtsam.noiseModel.Unit.Create(B.shape[1])
     JF = gtsam.JacobianFactor
@@ -321,13 +325,19 @@ def chain_covariances(bn, n: int, space: Space) -> Marginals:
             if keys != [k, k + 1]:
                 raise SolverError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
             Sn[k] = A[:, D:2 * D]
+    del conds, by_key
     Ri = np.linalg.inv(R)
-    Gx = -Ri @ Sn
+    del R
+    Gx = Ri @ Sn
+    del Sn
     Pn = Ri @ np.swapaxes(Ri, -1, -2)
-    for k in range(n - 2, -1, -1):
+    del Ri
+    for k in range(n - 2, -1, -1):  # G = -Gx: the sign cancels in G P G^T
         Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
+    del Gx
     sc = sp.scale
-    Pn = Pn * sc[None, :, None] * sc[None, None, :]
+    Pn *= sc[None, :, None]
+    Pn *= sc[None, None, :]
     if not space.P:
         return Marginals(Pn)
     d = space.D
