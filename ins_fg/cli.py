@@ -1,4 +1,4 @@
-"""Command-line interface: ``ins-fg simulate``, ``smooth``, ``evaluate``, ``allan``, ``import-csv``, ``import-nmea``,
+"""Command-line interface: ``ins-fg simulate``, ``smooth``, ``predict``, ``evaluate``, ``allan``, ``import-csv``, ``import-nmea``,
 ``export``, ``study`` and ``report``.
 
 Every error that comes from bad input (a scenario key, a corrupt log, a missing file) is printed
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from . import __version__
@@ -56,6 +57,12 @@ single-axis and dual-axis rotation). Writes DIR/study.json, a CSV per table, PNG
 offline index.html; finished runs are kept in DIR/runs/, so a study run again into the same DIR
 resumes (docs/study.md)."""
 
+PREDICT_HELP = """Free-running ESG monitor: apply the drift calibration of `ins-fg smooth --summary` on an
+ESG log forward on a leg without fixes. On the calibrated voyage itself the prediction starts at the
+calibration's end, from its last error state jointly with the coefficients; on another log of the
+same INS it starts at the log's start from the alignment prior. Writes /solution/nav (the INS output
+minus the predicted error, with sigma) and, with --summary, the summary (docs/esg.md section 6)."""
+
 REPORT_HELP = """Report of one voyage: the track with the fixes (rejected fixes marked), north, east and
 down error against time with +-sigma bands and the Schuler, Foucault and 24 h periods marked, heading
 error, the estimated sensor errors against their truth, and the fit status, as PNGs and an offline
@@ -95,6 +102,15 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
     m.add_argument("--window", metavar="DUR", help="fixed-lag window length (bare number: hours)")
     m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
+
+    pr = sub.add_parser("predict", help="apply an ESG drift calibration forward on a leg without fixes",
+                        description=PREDICT_HELP)
+    pr.add_argument("log", metavar="LOG.mcap", help="ESG INS log (/ins/nav and /ins/esg; its fixes are not used)")
+    pr.add_argument("--calibration", required=True, metavar="summary.json",
+                    help="the summary of `ins-fg smooth` on an ESG log (its \"calibration\" entry)")
+    pr.add_argument("-o", "--output", required=True, metavar="predicted.mcap",
+                    help="output MCAP: /solution/nav (the corrected INS output), /solution/imu_errors, /solution/fix")
+    pr.add_argument("--summary", metavar="summary.json", help="write the prediction's summary as JSON (atomically)")
 
     e = sub.add_parser("evaluate", help="errors of /ins/nav and /solution/nav against /truth/nav",
                        description="Report horizontal RMS, p95, max and final position error (m), the error rate "
@@ -273,6 +289,25 @@ def _smooth(a: argparse.Namespace) -> int:
     return 0
 
 
+def _predict(a: argparse.Namespace) -> int:
+    from .io.atomic import write_text_atomic
+    from .smoothing.esg import predict
+    from .solution_io import summary_json
+
+    sol = predict(a.log, a.calibration)
+    sol.to_mcap(a.output)
+    s = sol.summary
+    pr = s["prediction"]
+    print(f"wrote {a.output}: {s['nodes']} nodes from {pr['start_s'] / 3600:.2f} h "
+          f"({'the calibration end' if pr['from_calibration_end'] else 'the log start'}), final position sigma "
+          f"{math.hypot(*sol.pos_sigma_ned_m[-1, :2]):.0f} m, {s['runtime_s']:.1f} s")
+    for w in s["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    if a.summary:
+        write_text_atomic(a.summary, summary_json(s))
+    return 0
+
+
 def _dur(text: str, unit: str, opt: str) -> float:
     from .errors import ScenarioError
     from .scenario import parse_duration_s
@@ -373,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
             return _smooth(a)
         if a.cmd == "allan":
             return _allan(a)
+        if a.cmd == "predict":
+            return _predict(a)
         if a.cmd == "import-csv":
             return _import_csv(a)
         if a.cmd == "import-nmea":
