@@ -500,6 +500,7 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
     joint[d:, :d] = Cx[k].T
     joint[d:, d:] = Ps
     calibration = {"version": CALIBRATION_VERSION, "start_ns": int(pb.log.start_ns), "t_end_s": float(tn[-1]),
+                   "ins_lat_lon_deg_at_end": [float(nav["lat"][s[-1]] / DEG), float(nav["lon"][s[-1]] / DEG)],
                    "options": asdict(pb.opts), "static_names": pb.static_names, "state_names": lay.dyn_names,
                    "static_estimate_si": c.tolist(), "final_state_si": X[k].tolist(), "joint_covariance_si": joint.tolist()}
     summary = {
@@ -578,7 +579,7 @@ def _calibration(calibration: dict | str) -> dict:
     if not isinstance(calibration, dict):
         raise EsgSmoothError("the calibration must be a summary dict (ins-fg smooth --summary on an ESG log)")
     cal = calibration.get("calibration", calibration)
-    need = ("version", "start_ns", "t_end_s", "options", "static_names", "static_estimate_si", "final_state_si",
+    need = ("version", "start_ns", "t_end_s", "ins_lat_lon_deg_at_end", "options", "static_names", "static_estimate_si", "final_state_si",
             "joint_covariance_si")
     miss = [k for k in need if k not in cal]
     if miss:
@@ -624,12 +625,17 @@ def predict(log: VoyageLog | str, calibration: dict | str, cfg: Any = None, coef
         o = EsgOptions.from_dict(dict(cal["options"]))
     except TypeError as e:
         raise EsgSmoothError(f"the calibration's options do not fit: {e}") from None
-    same = int(cal["start_ns"]) == int(log.start_ns)
-    nav_t = log.nav["/ins/nav"].t_s if "/ins/nav" in log.nav else None
-    if nav_t is None:
+    nav = log.nav.get("/ins/nav")
+    if nav is None or len(nav.t_s) < 2:
         raise EsgSmoothError(f"{log.path}: no /ins/nav output to correct")
     t_end = float(cal["t_end_s"])
-    continues = same and float(nav_t[-1]) > t_end + o.node_interval_s
+    # the calibrated voyage itself: same start, and the same INS output at the calibration's end
+    same = int(cal["start_ns"]) == int(log.start_ns) and nav.t_s[0] <= t_end < nav.t_s[-1] - o.node_interval_s
+    if same:
+        lat_e = np.interp(t_end, nav.t_s, nav.lat_deg)
+        lon_e = np.interp(t_end, nav.t_s, nav.lon_deg)
+        same = bool(np.hypot(lat_e - cal["ins_lat_lon_deg_at_end"][0], lon_e - cal["ins_lat_lon_deg_at_end"][1]) < 1e-6)
+    continues = same
     o.t_start_s = t_end if continues else None
     o.t_end_s = None
     names = list(cal["static_names"])
