@@ -78,6 +78,10 @@ class EsgOptions:
     align_sigma_arcsec : prior 1-sigma of the stored spin axes' alignment error, arcsec (None: the
         smoother's ``init_pos_sigma_m`` over the Earth's radius, at least 1 arcsec).
     t_start_s, t_end_s : smooth only the part of the log in this span (s since the log's start).
+    relinearise_m, max_passes : the problem is linearised along the INS output with the spin-axis
+        errors of the previous pass removed; another pass follows while the second-order term of
+        the last one, ``R max|d theta| max|theta|``, exceeds ``relinearise_m`` (m), at most
+        ``max_passes`` passes.
     segment_test_probability : quantile of the per-segment chi-square test.
     unobservable_ratio : a coefficient whose sigma stays above this fraction of its prior sigma
         is reported as not observable on this voyage.
@@ -103,9 +107,13 @@ class EsgOptions:
     t_end_s: float | None = None
     segment_test_probability: float = 0.999
     unobservable_ratio: float = 0.5
+    relinearise_m: float = 1.0
+    max_passes: int = 4
 
     def __post_init__(self) -> None:
-        for k in ("node_interval_s", "substep_s"):
+        if not (isinstance(self.max_passes, int) and self.max_passes >= 1):
+            raise EsgSmoothError(f"smoother.esg.max_passes = {self.max_passes!r}: expected an integer >= 1")
+        for k in ("node_interval_s", "substep_s", "relinearise_m"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise EsgSmoothError(f"smoother.esg.{k} = {v!r}: expected a positive number")
@@ -206,11 +214,12 @@ def _readouts(log: VoyageLog, t: NDArray) -> dict:
         rt = np.array([r["t_s"] for r in recs], float)
         s1 = np.array([r["spin_case_1"] for r in recs], float)
         s2 = np.array([r["spin_case_2"] for r in recs], float)
+        dp = np.array([r["down_platform"] for r in recs], float)
         wa = np.unwrap(np.array([r["wander_deg"] for r in recs], float) * DEG)
         sd = np.unwrap(np.array([r["sidereal_angle_deg"] for r in recs], float) * DEG)
     except (KeyError, TypeError, ValueError) as e:
         raise EsgSmoothError(f"{log.path}: /ins/esg record without a usable field ({e}): expected t_s, spin_case_1, "
-                             f"spin_case_2, wander_deg, sidereal_angle_deg") from None
+                             f"spin_case_2, down_platform, wander_deg, sidereal_angle_deg") from None
     if s1.shape[1:] != (3,) or s2.shape[1:] != (3,) or np.any(np.diff(rt) <= 0):
         raise EsgSmoothError(f"{log.path}: /ins/esg: spin axes must be 3-vectors and the times increase")
     if t[0] < rt[0] - 1e-6 or t[-1] > rt[-1] + 1e-6:
@@ -222,30 +231,70 @@ def _readouts(log: VoyageLog, t: NDArray) -> dict:
 
     s = np.stack([at(s1), at(s2)], axis=1)
     s /= np.linalg.norm(s, axis=-1, keepdims=True)
-    return {"s_c": s, "wander": np.interp(t, rt, wa), "sidereal": np.interp(t, rt, sd)}
+    d = at(dp)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return {"s_c": s, "down_p": d, "wander": np.interp(t, rt, wa), "sidereal": np.interp(t, rt, sd)}
 
 
-def geometry(nav: dict, rd: dict, idx: NDArray, substep_s: float) -> ef.EsgGeometry:
+def computed_attitude(nav: dict, rd: dict, idx: NDArray) -> NDArray:
+    """The INS's computed platform attitude in inertial axes, ``C_ic = C_ie(theta) C_ep(lat, lon,
+    wander)``, at the /ins/nav samples ``idx``, (n, 3, 3)."""
+    C_ep = C_pe_true(nav["lat"][idx], nav["lon"][idx], rd["wander"][idx])
+    return np.swapaxes(C_ei_from_theta(rd["sidereal"][idx]), -1, -2) @ C_ep
+
+
+def corrected_output(nav: dict, rd: dict, idx: NDArray, theta_rad: NDArray | None, s_ref_i: NDArray | None = None
+                     ) -> dict:
+    """The INS's platform attitude and position with the spin-axis errors ``theta_rad`` (n, 6) removed
+    exactly (not to first order): the true spin axes are ``exp(theta_j) s_ref_j``, ``s_ref_i`` (2, 3)
+    the directions the computer holds; the two-vector attitude of the read axes against them, and
+    the indicated vertical through it, give the corrected attitude and position (the readout errors
+    stay).
+
+    Returns ``C_ic`` (n, 3, 3), ``lat``, ``lon`` (n,) rad, ``r`` (n, 3) ECEF m, ``C_en`` (n, 3, 3),
+    ``C_ep`` (n, 3, 3).
+    """
+    from ..ins.esg import wahba
+
+    C_ic = computed_attitude(nav, rd, idx)
+    C_ei = C_ei_from_theta(rd["sidereal"][idx])
+    if theta_rad is None:
+        lat, lon = nav["lat"][idx], nav["lon"][idx]
+        C_ep = C_ei @ C_ic
+        return {"C_ic": C_ic, "lat": lat, "lon": lon, "r": nav["r"][idx], "C_en": nav["C_en"][idx], "C_ep": C_ep}
+    s_c = rd["s_c"][idx]
+    s_true = np.stack([np.einsum("nij,j->ni", exp_so3(theta_rad[:, 3 * j:3 * j + 3]), s_ref_i[j]) for j in range(2)], 1)
+    C_ic = wahba(s_true, s_c)
+    C_ep = C_ei @ C_ic
+    up_e = -np.einsum("nij,nj->ni", C_ep, rd["down_p"][idx])
+    lat = np.arctan2(up_e[:, 2], np.hypot(up_e[:, 0], up_e[:, 1]))
+    lon = np.arctan2(up_e[:, 1], up_e[:, 0])
+    return {"C_ic": C_ic, "lat": lat, "lon": lon, "r": frames.ecef_from_lla(lat, lon, nav["h"][idx]),
+            "C_en": frames.C_en(lat, lon), "C_ep": C_ep}
+
+
+def geometry(nav: dict, rd: dict, idx: NDArray, substep_s: float, theta_rad: NDArray | None = None,
+             s_ref_i: NDArray | None = None) -> ef.EsgGeometry:
     """The spin-axis history at the /ins/nav samples ``idx``, from the INS's own output and readouts:
-    the computed platform attitude ``C_ic = C_ie(theta) C_ep(lat, lon, wander)``, the read spin axes,
-    and the specific force ``a + 2 Omega x v - g`` from the output's velocity (mean over
+    the computed platform attitude ``C_ic = C_ie(theta) C_ep(lat, lon, wander)`` (with the spin-axis
+    errors ``theta_rad`` (n, 6) of a previous solution removed, :func:`corrected_output`), the read
+    spin axes, and the specific force ``a + 2 Omega x v - g`` from the output's velocity (mean over
     ``substep_s``) and position."""
     t = nav["t"]
-    lat, lon, h = nav["lat"][idx], nav["lon"][idx], nav["h"][idx]
-    C_ep = C_pe_true(lat, lon, rd["wander"][idx])
+    co = corrected_output(nav, rd, idx, theta_rad, s_ref_i)
+    lat, h = co["lat"], nav["h"][idx]
     C_ei = C_ei_from_theta(rd["sidereal"][idx])
-    C_ic = np.swapaxes(C_ei, -1, -2) @ C_ep
-    C_ni = np.swapaxes(nav["C_en"][idx], -1, -2) @ C_ei
+    C_ni = np.swapaxes(co["C_en"], -1, -2) @ C_ei
     tg = t[idx]
     v = io_._window_mean(t, nav["v_e"], tg, substep_s)
     a = np.gradient(v, tg, axis=0) if len(tg) > 2 else np.zeros_like(v)
-    f_e = a + 2.0 * np.cross(frames.earth_rate_ecef(), nav["v_e"][idx]) - frames.gravity_ecef(nav["r"][idx])
-    f_c = np.einsum("nji,nj->ni", C_ep, f_e)
+    f_e = a + 2.0 * np.cross(frames.earth_rate_ecef(), nav["v_e"][idx]) - frames.gravity_ecef(co["r"])
+    f_c = np.einsum("nji,nj->ni", co["C_ep"], f_e)
     g = earth.normal_gravity_mps2(lat, h)
-    return ef.EsgGeometry(tg, C_ic, C_ni, rd["s_c"][idx], f_c, lat, h, np.asarray(g, float))
+    return ef.EsgGeometry(tg, co["C_ic"], C_ni, rd["s_c"][idx], f_c, lat, h, np.asarray(g, float))
 
 
-def _crop_nav(nav: dict, o: EsgOptions, path) -> dict:
+def _crop_mask(nav: dict, o: EsgOptions, path) -> NDArray:
     t = nav["t"]
     keep = np.ones(len(t), bool)
     if o.t_start_s is not None:
@@ -255,7 +304,7 @@ def _crop_nav(nav: dict, o: EsgOptions, path) -> dict:
     if keep.sum() < 2:
         raise EsgSmoothError(f"{path}: fewer than two /ins/nav records between t_start_s = {o.t_start_s} and "
                              f"t_end_s = {o.t_end_s}")
-    return {k: (v[keep] if isinstance(v, np.ndarray) and len(v) == len(t) else v) for k, v in nav.items()}
+    return keep
 
 
 # ----------------------------------------------------------------------------- the problem
@@ -275,10 +324,17 @@ class EsgProblem(io_.InsOutputProblem):
     use_fixes : bool, False for a free-running prediction.
     joint_prior : (mean (d + p,), covariance (d + p, d + p)) of the first node and the static
         parameters, SI, in place of the default priors (a calibration applied forward).
+    theta_est : (n_nodes, 6), optional
+        Spin-axis errors of a previous solution, rad: the problem is linearised along the output
+        with them removed (exactly), and its spin-axis states are the remaining errors
+        ``theta - theta_est`` (the transitions carry the known input ``-(theta_est,k+1 -
+        theta_est,k)``, the first node's prior mean ``-theta_est,0``). ``X[:, :6] + theta_est`` is
+        then the full error.
     """
 
     def __init__(self, log: VoyageLog, cfg: Any, opts: EsgOptions, use_fixes: bool = True,
-                 joint_prior: tuple[NDArray, NDArray] | None = None) -> None:
+                 joint_prior: tuple[NDArray, NDArray] | None = None, theta_est: NDArray | None = None,
+                 prepared: "EsgProblem | None" = None) -> None:
         t_a = time.perf_counter()
         self.cfg = cfg
         self.log = log
@@ -286,13 +342,21 @@ class EsgProblem(io_.InsOutputProblem):
         self.rejected: list[dict] = []
         o, self.param_source = _fill(opts, log)
         self.opts = o
-        nav = io_._nav_arrays(log)
-        if nav["dropped"]:
-            self.warnings.append(f"/ins/nav: {nav['dropped']} records with non-finite fields dropped")
-        nav = _crop_nav(nav, o, log.path)
+        if prepared is not None:  # a relinearisation of the same log and span: reuse its arrays
+            nav, rd, self.s_ref = prepared.nav, prepared.readouts, prepared.s_ref
+        else:
+            nav = io_._nav_arrays(log)
+            if nav["dropped"]:
+                self.warnings.append(f"/ins/nav: {nav['dropped']} records with non-finite fields dropped")
+            rd = _readouts(log, nav["t"])
+            # the directions the computer holds for the spin axes: at the first output the two-vector
+            # attitude fits them exactly (an alignment error turns both axes alike)
+            self.s_ref = np.einsum("ij,kj->ki", computed_attitude(nav, rd, np.array([0]))[0], rd["s_c"][0])
+            keep = _crop_mask(nav, o, log.path)
+            nav = {k: (v[keep] if isinstance(v, np.ndarray) and len(v) == len(keep) else v) for k, v in nav.items()}
+            rd = {k: v[keep] for k, v in rd.items()}
         self.nav = nav
         t = nav["t"]
-        rd = _readouts(log, t)
         self.readouts = rd
         fx = log.fixes if use_fixes else None
         fix_t = np.zeros(0) if fx is None else np.asarray(fx["t_s"], float)
@@ -310,7 +374,15 @@ class EsgProblem(io_.InsOutputProblem):
         g_idx = np.unique(np.r_[sub, node_samp].astype(int))
         self.g_idx = g_idx
         self.node_in_g = np.searchsorted(g_idx, node_samp)
-        self.geo = geometry(nav, rd, g_idx, step)
+        if theta_est is not None:
+            theta_est = np.asarray(theta_est, float)
+            if theta_est.shape != (N, 6):
+                raise EsgSmoothError(f"theta_est has shape {theta_est.shape}, the problem {N} nodes of 6")
+            th_g = np.stack([np.interp(t[g_idx], self.node_t, theta_est[:, a]) for a in range(6)], 1)
+        self.theta_est = theta_est
+        self.geo = geometry(nav, rd, g_idx, step, None if theta_est is None else th_g, self.s_ref)
+        self.node_out = corrected_output(nav, rd, node_samp, theta_est, self.s_ref)
+        self.node_C_ep_ins = corrected_output(nav, rd, node_samp, None)["C_ep"]
         self.model = drift_model(o)
         self.lay = ef.layout(self.model)
         d, p = self.lay.d, self.lay.p
@@ -323,6 +395,8 @@ class EsgProblem(io_.InsOutputProblem):
             self.warnings.append(f"{self.tr.n_floored} process-noise eigenvalues raised to the floor "
                                  f"(factors.ins_drift.EIG_FLOOR)")
         self.u = np.zeros((N - 1, d))
+        if theta_est is not None:
+            self.u[:, 0:6] = -np.diff(theta_est, axis=0)
         R = 6.371e6
         align = o.align_sigma_arcsec * ARCSEC if o.align_sigma_arcsec is not None else \
             max(cfg.init_pos_sigma_m / R, ARCSEC)
@@ -336,11 +410,17 @@ class EsgProblem(io_.InsOutputProblem):
             if mu.shape != (d + p,) or S.shape != (d + p, d + p):
                 raise EsgSmoothError(f"the calibration's state has {len(mu)} variables, this problem {d + p}: the drift "
                                      f"model differs")
+        elif theta_est is not None:
+            mu, S = np.zeros(d + p), np.diag(np.r_[xs, ts] ** 2)
+        if joint_prior is not None or theta_est is not None:
+            mu = mu.copy()
+            if theta_est is not None:
+                mu[0:6] -= theta_est[0]
             W, _, _ = dr.whitening(S[None])
             self.joint_prior = (mu, W[0])
-        # the between factors: W (x_{k+1} - Phi x_k - Psi c)
+        # the between factors: W (x_{k+1} - Phi x_k - Psi c - u)
         Wt = self.tr.W
-        self.between = (-Wt @ self.tr.Phi, Wt.copy(), -Wt @ self.tr.Psi, np.zeros((N - 1, d)))
+        self.between = (-Wt @ self.tr.Phi, Wt.copy(), -Wt @ self.tr.Psi, -np.einsum("nij,nj->ni", Wt, self.u))
         self.fixes = self._esg_fixes(fx, fix_t, fix_ok, fsamp)
         self.logm = None
         self.headm = None
@@ -357,10 +437,10 @@ class EsgProblem(io_.InsOutputProblem):
         node = np.clip(np.searchsorted(self.node_samp, fsamp), 0, self.n_nodes - 1)
         s = self.node_samp[node]
         dt = fix_t[ki] - nav["t"][s]
-        r_ins = nav["r"][s] + nav["v_e"][s] * dt[:, None]
+        r_ins = self.node_out["r"][node] + nav["v_e"][s] * dt[:, None]
         h = np.where(np.isfinite(fx["height_m"][ki]), fx["height_m"][ki], 0.0)
         r_fix = frames.ecef_from_lla(fx["lat_deg"][ki] * DEG, fx["lon_deg"][ki] * DEG, h)
-        z = np.einsum("nji,nj->ni", nav["C_en"][s], r_ins - r_fix)[:, :2]
+        z = np.einsum("nji,nj->ni", self.node_out["C_en"][node], r_ins - r_fix)[:, :2]
         c = fx["cov_enu_m2"][ki]
         cov = np.stack([np.stack([c[:, 1, 1], c[:, 1, 0]], -1), np.stack([c[:, 0, 1], c[:, 0, 0]], -1)], 1)
         # the INS position's own white noise at one output sample: the level reference's and the pick-offs'
@@ -433,14 +513,17 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
 
     dr_ne, dr_sig = mapped(Jr_x, Jr_s)
     eps, eps_sig = mapped(Je_x, Je_s)
-    C_en = nav["C_en"][s]
-    r_corr = nav["r"][s] - np.einsum("nij,nj->ni", C_en[:, :, :2], dr_ne)
+    # the output with theta_est removed exactly (when relinearised), then the linear rest
+    base = pb.node_out
+    C_en = base["C_en"]
+    r_corr = base["r"] - np.einsum("nij,nj->ni", C_en[:, :, :2], dr_ne)
     lat_c, lon_c, _ = frames.lla_from_ecef(r_corr)
     r_corr = frames.ecef_from_lla(lat_c, lon_c, nav["h"][s])
     tn = pb.node_t
     ddr = np.gradient(dr_ne, tn, axis=0) if N > 2 else np.zeros_like(dr_ne)
     v_corr = nav["v_e"][s] - np.einsum("nij,nj->ni", C_en[:, :, :2], ddr)
-    C_nb = exp_so3(-eps) @ nav["C_nb"][s]
+    C_pb = np.einsum("nji,njk->nik", pb.node_C_ep_ins, nav["C_eb"][s])
+    C_nb = exp_so3(-eps) @ np.swapaxes(C_en, -1, -2) @ base["C_ep"] @ C_pb
     C_eb = frames.C_en(lat_c, lon_c) @ C_nb
     pos_sig = np.c_[dr_sig, np.full(N, pb.cfg.height_sigma_m)]
     dtn = np.gradient(tn) if N > 1 else np.ones(N)
@@ -493,6 +576,9 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
                         f"voyage's manoeuvres do not separate them")
     # the calibration a prediction needs: the static estimate, and its joint with the last node
     k = N - 1
+    x_end = X[k].copy()
+    if pb.theta_est is not None:
+        x_end[0:6] += pb.theta_est[k]
     d = lay.d
     joint = np.zeros((d + lay.p, d + lay.p))
     joint[:d, :d] = P[k]
@@ -502,7 +588,7 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
     calibration = {"version": CALIBRATION_VERSION, "start_ns": int(pb.log.start_ns), "t_end_s": float(tn[-1]),
                    "ins_lat_lon_deg_at_end": [float(nav["lat"][s[-1]] / DEG), float(nav["lon"][s[-1]] / DEG)],
                    "options": asdict(pb.opts), "static_names": pb.static_names, "state_names": lay.dyn_names,
-                   "static_estimate_si": c.tolist(), "final_state_si": X[k].tolist(), "joint_covariance_si": joint.tolist()}
+                   "static_estimate_si": c.tolist(), "final_state_si": x_end.tolist(), "joint_covariance_si": joint.tolist()}
     summary = {
         "problem": problem_name, "ins_type": "esg", "method": "batch", "nodes": N,
         "node_interval_s": pb.opts.node_interval_s, "substep_s": min(pb.opts.substep_s, pb.opts.node_interval_s),
@@ -560,13 +646,42 @@ def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = 
         log = read_log(log, with_imu=False)
     read_s = time.perf_counter() - wall0
     cfg = cfg or SmootherConfig()
-    pb = EsgProblem(log, cfg, opts or EsgOptions())
+    opts = opts or EsgOptions()
     stats = sv.new_stats()
     stats["read_s"] = read_s
-    stats["build_problem_s"] = pb.build_s
-    stats["transitions_s"] = pb.transition_s
-    x, marg, used = io_.solve(pb, cfg, stats)
-    return make_solution(pb, x, marg, used, stats, wall0)
+    pb, x, marg, used, passes = _passes(lambda th, prev: EsgProblem(log, cfg, opts, theta_est=th, prepared=prev),
+                                        lambda pb: io_.solve(pb, cfg, stats), stats)
+    sol = make_solution(pb, x, marg, used, stats, wall0)
+    sol.summary["passes"] = passes
+    return sol
+
+
+R_EARTH_M = 6.371e6
+
+
+def _passes(build, solve, stats: dict):
+    """Solve, relinearise along the output with the estimated spin-axis errors removed, and solve
+    again while the last pass's second-order term ``R max|d theta| max|theta|`` exceeds
+    ``opts.relinearise_m`` (see :class:`EsgOptions`). Returns the last problem, its state, marginals,
+    used fixes and the per-pass record."""
+    th, pb, passes = None, None, []
+    stats["build_problem_s"] = stats["transitions_s"] = 0.0
+    while True:
+        pb = build(th, pb)
+        stats["build_problem_s"] += pb.build_s
+        stats["transitions_s"] += pb.transition_s
+        x, marg, used = solve(pb)
+        d = x[0][:, 0:6]
+        full = d if th is None else th + d
+        second = R_EARTH_M * float(np.abs(d).max()) * float(np.abs(full).max())
+        passes.append({"max_theta_rad": float(np.abs(full).max()), "max_step_rad": float(np.abs(d).max()),
+                       "second_order_m": second})
+        if second <= pb.opts.relinearise_m or len(passes) >= pb.opts.max_passes:
+            if second > pb.opts.relinearise_m:
+                pb.warnings.append(f"after {len(passes)} passes the linearisation's second-order term is still "
+                                   f"{second:.1f} m (smoother.esg.relinearise_m {pb.opts.relinearise_m:g} m)")
+            return pb, x, marg, used, passes
+        th = full
 
 
 def _calibration(calibration: dict | str) -> dict:
@@ -658,13 +773,18 @@ def predict(log: VoyageLog | str, calibration: dict | str, cfg: Any = None, coef
         cov[:d, :d] = np.diag(pbx.x_prior_sigma**2)
         cov[d:, d:] = S[d:, d:]
         mu = np.r_[np.zeros(d), c]
-    pb = EsgProblem(log, cfg, o, use_fixes=False, joint_prior=(mu, cov))
     stats = sv.new_stats()
-    stats["build_problem_s"] = pb.build_s
-    x = sv.gauss_newton(pb, pb.zero_state(), max_iterations=cfg.max_iterations, stats=stats)
-    marg = sv.marginals(pb, x)
-    sol = make_solution(pb, x, marg, np.zeros(0, bool), stats, wall0, problem_name="esg_predict")
+
+    def solve(pb):
+        x = sv.gauss_newton(pb, pb.zero_state(), max_iterations=cfg.max_iterations, stats=stats)
+        return x, sv.marginals(pb, x), np.zeros(0, bool)
+
+    pb, x, marg, used, passes = _passes(
+        lambda th, prev: EsgProblem(log, cfg, o, use_fixes=False, joint_prior=(mu, cov), theta_est=th, prepared=prev),
+        solve, stats)
+    sol = make_solution(pb, x, marg, used, stats, wall0, problem_name="esg_predict")
     s = sol.summary
+    s["passes"] = passes
     s["prediction"] = {"from_calibration_end": bool(continues), "start_s": float(pb.node_t[0]),
                        "coefficients": coefficients}
     if not continues:
