@@ -127,16 +127,24 @@ def speed(tmp: Path, repeat: int) -> None:
     t0 = time.perf_counter()
     log = read_log(path, with_imu=False)
     read_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        sol = smooth_esg(log, SmootherConfig(), EsgOptions(node_interval_s=60.0))
-        times.append(time.perf_counter() - t0)
-    e = horizontal_error(log, sol.t_s, sol.r_e_m)
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    print(f"30 d: {sol.summary['nodes']} nodes, smooth median {np.median(times):.1f} s (of {repeat}; target <= 60), "
-          f"log read {read_s:.1f} s apart; split {sol.summary['time_s']}; peak RSS {rss:.0f} MB; smoothed RMS "
-          f"{np.sqrt(np.mean(e**2)):.1f} m; fit chi2/dof {sol.summary['fit']['cost_per_dof']:.2f}")
+    ins = log.nav["/ins/nav"]
+    e_ins = horizontal_error(log, ins.t_s, frames.ecef_from_lla(ins.lat_deg * DEG, ins.lon_deg * DEG, ins.height_m))
+    print(f"30 d INS error: final {e_ins[-1] / 1000:.1f} km, max {e_ins.max() / 1000:.1f} km "
+          f"({e_ins[-1] / NMI / 720.0:.3f} nmi/h)")
+    for robust in ("cauchy", "none"):
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            sol = smooth_esg(log, SmootherConfig(robust=robust), EsgOptions(node_interval_s=60.0))
+            times.append(time.perf_counter() - t0)
+        e = horizontal_error(log, sol.t_s, sol.r_e_m)
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        s = sol.summary
+        print(f"30 d, robust {robust}: {s['nodes']} nodes, smooth median {np.median(times):.1f} s (of {repeat}; target "
+              f"<= 60), log read {read_s:.1f} s apart; passes {[(p['node_interval_s'], round(p['second_order_m'], 2)) for p in s['passes']]}; "
+              f"split { {k: round(v, 1) for k, v in s['time_s'].items()} }; peak RSS {rss:.0f} MB; smoothed RMS "
+              f"{np.sqrt(np.mean(e**2)):.1f} m; fit chi2/dof {s['fit']['cost_per_dof']:.2f} "
+              f"({s['fit']['segments']['failed']}/{s['fit']['segments']['n']} segments fail)")
 
 
 def lm_versus_solver(tmp: Path, node_counts: list[int]) -> None:

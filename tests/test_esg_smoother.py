@@ -77,6 +77,10 @@ def test_coefficients_within_3_sigma_and_summary(voyages):
         for pair in s["parameter_correlations"]:
             assert abs(pair["correlation"]) > 0.9 and pair["a"] in params and pair["b"] in params
         json.loads(summary_json(s))  # serialisable
+        # relinearised along the output with the first pass's spin-axis errors removed, until the
+        # second-order term is below a metre
+        assert len(s["passes"]) >= 2 and s["passes"][0]["second_order_m"] > 1.0
+        assert s["passes"][-1]["second_order_m"] <= 1.0
     z = np.abs(np.array(z))
     assert np.mean(z < 3.0) >= 0.9, z
 
@@ -203,3 +207,19 @@ def test_non_esg_log_is_refused(voyages):
         smooth_esg(log)
     with pytest.raises(EsgSmoothError, match="unknown key smoother.esg.node_intervall_s"):
         EsgOptions.from_dict({"node_intervall_s": 60.0})
+
+
+def test_coarse_relinearisation_passes_give_the_fine_solution(voyages):
+    """Relinearising on coarse nodes (with the robust weights found there) and solving once at the
+    nodes gives the solution of relinearising at the nodes throughout."""
+    log = voyages[1][0][0]
+    cfg = SmootherConfig()
+    base = dict(node_interval_s=300.0, t_end_s=H * 3600.0)
+    a = smooth_esg(log, cfg, EsgOptions(**base, coarse_node_interval_s=1800.0)).summary
+    b = smooth_esg(log, cfg, EsgOptions(**base, coarse_node_interval_s=300.0)).summary
+    assert a["passes"][0]["node_interval_s"] == 1800.0 and a["passes"][-1]["node_interval_s"] == 300.0
+    assert all(p["node_interval_s"] == 300.0 for p in b["passes"])
+    for n, v in a["parameters"].items():
+        w = b["parameters"][n]
+        assert abs(v["estimate"] - w["estimate"]) < 0.05 * w["sigma"], n
+        assert v["sigma"] == pytest.approx(w["sigma"], rel=1e-3)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -81,7 +81,8 @@ class EsgOptions:
     relinearise_m, max_passes : the problem is linearised along the INS output with the spin-axis
         errors of the previous pass removed; another pass follows while the second-order term of
         the last one, ``R max|d theta| max|theta|``, exceeds ``relinearise_m`` (m), at most
-        ``max_passes`` passes.
+        ``max_passes`` passes. The passes before the last use nodes every ``coarse_node_interval_s``
+        (s) when that is coarser than ``node_interval_s``, and a plain Gauss-Newton step.
     segment_test_probability : quantile of the per-segment chi-square test.
     unobservable_ratio : a coefficient whose sigma stays above this fraction of its prior sigma
         is reported as not observable on this voyage.
@@ -108,12 +109,13 @@ class EsgOptions:
     segment_test_probability: float = 0.999
     unobservable_ratio: float = 0.5
     relinearise_m: float = 1.0
-    max_passes: int = 4
+    max_passes: int = 6
+    coarse_node_interval_s: float = 600.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_passes, int) and self.max_passes >= 1):
             raise EsgSmoothError(f"smoother.esg.max_passes = {self.max_passes!r}: expected an integer >= 1")
-        for k in ("node_interval_s", "substep_s", "relinearise_m"):
+        for k in ("node_interval_s", "substep_s", "relinearise_m", "coarse_node_interval_s"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise EsgSmoothError(f"smoother.esg.{k} = {v!r}: expected a positive number")
@@ -324,8 +326,8 @@ class EsgProblem(io_.InsOutputProblem):
     use_fixes : bool, False for a free-running prediction.
     joint_prior : (mean (d + p,), covariance (d + p, d + p)) of the first node and the static
         parameters, SI, in place of the default priors (a calibration applied forward).
-    theta_est : (n_nodes, 6), optional
-        Spin-axis errors of a previous solution, rad: the problem is linearised along the output
+    theta_est : ((m,) times s, (m, 6) rad), optional
+        Spin-axis errors of a previous solution (interpolated to this problem's nodes): the problem is linearised along the output
         with them removed (exactly), and its spin-axis states are the remaining errors
         ``theta - theta_est`` (the transitions carry the known input ``-(theta_est,k+1 -
         theta_est,k)``, the first node's prior mean ``-theta_est,0``). ``X[:, :6] + theta_est`` is
@@ -375,10 +377,11 @@ class EsgProblem(io_.InsOutputProblem):
         self.g_idx = g_idx
         self.node_in_g = np.searchsorted(g_idx, node_samp)
         if theta_est is not None:
-            theta_est = np.asarray(theta_est, float)
-            if theta_est.shape != (N, 6):
-                raise EsgSmoothError(f"theta_est has shape {theta_est.shape}, the problem {N} nodes of 6")
-            th_g = np.stack([np.interp(t[g_idx], self.node_t, theta_est[:, a]) for a in range(6)], 1)
+            te_t, te = (np.asarray(a, float) for a in theta_est)
+            if te.ndim != 2 or te.shape != (len(te_t), 6):
+                raise EsgSmoothError(f"theta_est has shape {te.shape}: expected ({len(te_t)}, 6)")
+            th_g = np.stack([np.interp(t[g_idx], te_t, te[:, a]) for a in range(6)], 1)
+            theta_est = th_g[self.node_in_g]
         self.theta_est = theta_est
         self.geo = geometry(nav, rd, g_idx, step, None if theta_est is None else th_g, self.s_ref)
         self.node_out = corrected_output(nav, rd, node_samp, theta_est, self.s_ref)
@@ -649,39 +652,89 @@ def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = 
     opts = opts or EsgOptions()
     stats = sv.new_stats()
     stats["read_s"] = read_s
-    pb, x, marg, used, passes = _passes(lambda th, prev: EsgProblem(log, cfg, opts, theta_est=th, prepared=prev),
-                                        lambda pb: io_.solve(pb, cfg, stats), stats)
+    pb, x, marg, used, passes = _passes(
+        lambda th, prev, node_s: EsgProblem(log, cfg, opts if node_s is None else _coarse(opts, node_s),
+                                            theta_est=th, prepared=prev),
+        lambda pb, coarse: _solve_fine(pb, coarse, cfg, stats), stats, opts)
     sol = make_solution(pb, x, marg, used, stats, wall0)
     sol.summary["passes"] = passes
     return sol
 
 
 R_EARTH_M = 6.371e6
+COARSE_SUBSTEP_FACTOR = 5.0
+"""The coarse passes integrate on sub-steps this many times the fine ones (at most their node
+interval): 300 s for 60 s, a relative quadrature error of (Omega h)^2 / 12 = 4e-5 in the angles they
+only relinearise along."""
 
 
-def _passes(build, solve, stats: dict):
+def _coarse(o: EsgOptions, node_s: float) -> EsgOptions:
+    return replace(o, node_interval_s=node_s, substep_s=min(o.substep_s * COARSE_SUBSTEP_FACTOR, node_s))
+
+
+def _solve_fine(pb: EsgProblem, coarse: EsgProblem | None, cfg: Any, stats: dict):
+    """The last pass: the INS-output problem's staging (fix gate, least squares, robust reweighting,
+    marginals). After coarse passes the robust weights are found on the last coarse problem (the
+    same fixes, each at a node of both) and kept fixed at the nodes: one least-squares solve there
+    instead of one per reweighting."""
+    if coarse is None or cfg.robust == "none" or not len(pb.fixes["node"]):
+        return io_.solve(pb, cfg, stats)
+    st = sv.new_stats()
+    _, _, used = io_.solve(coarse, cfg, st)
+    stats["coarse_robust_s"] = st["build_s"] + st["graph_s"] + st["solve_s"] + st["line_search_s"]
+    pb.w["fix"] = coarse.w["fix"].copy()
+    pb.fix_active = np.ones(len(pb.fixes["node"]), bool)
+    x = sv.gauss_newton(pb, pb.zero_state(), max_iterations=cfg.max_iterations, stats=stats)
+    t1 = time.perf_counter()
+    marg = sv.marginals(pb, x)
+    stats["marginals_s"] = time.perf_counter() - t1
+    stats["gate_refused"] = np.zeros(len(used), bool)
+    return x, marg, used
+
+
+def _passes(build, solve, stats: dict, opts: EsgOptions):
     """Solve, relinearise along the output with the estimated spin-axis errors removed, and solve
     again while the last pass's second-order term ``R max|d theta| max|theta|`` exceeds
-    ``opts.relinearise_m`` (see :class:`EsgOptions`). Returns the last problem, its state, marginals,
-    used fixes and the per-pass record."""
-    th, pb, passes = None, None, []
+    ``opts.relinearise_m`` (see :class:`EsgOptions`). The passes before the last run on nodes every
+    ``coarse_node_interval_s`` (when that is coarser than the nodes) with a plain Gauss-Newton step
+    (the problem is linear: one step solves it; no robust stage, no marginals); the last runs at the
+    nodes with ``solve(problem, last_coarse_problem_or_None)``. Returns the last problem, its state,
+    marginals, used fixes and the per-pass record."""
+    th, prev, passes = None, None, []
     stats["build_problem_s"] = stats["transitions_s"] = 0.0
+    coarse = opts.coarse_node_interval_s > opts.node_interval_s
+    fine = not coarse
+    prev_coarse = None
     while True:
-        pb = build(th, pb)
+        if fine:
+            pb = build(th, prev or prev_coarse, None)
+            prev = pb
+        else:
+            pb = build(th, prev_coarse, opts.coarse_node_interval_s)
+            prev_coarse = pb
         stats["build_problem_s"] += pb.build_s
         stats["transitions_s"] += pb.transition_s
-        x, marg, used = solve(pb)
+        if fine:
+            x, marg, used = solve(pb, prev_coarse)
+        else:
+            pb.fix_active = pb.gate_fixes()
+            st = sv.new_stats()
+            x = sv.gauss_newton(pb, pb.zero_state(), max_iterations=1, stats=st)
+            for k in ("build_s", "graph_s", "solve_s", "line_search_s"):
+                stats[k] = stats.get(k, 0.0) + st[k]
         d = x[0][:, 0:6]
-        full = d if th is None else th + d
+        full = d if pb.theta_est is None else pb.theta_est + d
         second = R_EARTH_M * float(np.abs(d).max()) * float(np.abs(full).max())
-        passes.append({"max_theta_rad": float(np.abs(full).max()), "max_step_rad": float(np.abs(d).max()),
-                       "second_order_m": second})
-        if second <= pb.opts.relinearise_m or len(passes) >= pb.opts.max_passes:
-            if second > pb.opts.relinearise_m:
+        passes.append({"node_interval_s": float(pb.opts.node_interval_s), "max_theta_rad": float(np.abs(full).max()),
+                       "max_step_rad": float(np.abs(d).max()), "second_order_m": second})
+        th = (pb.node_t, full)
+        if fine and (second <= opts.relinearise_m or len(passes) >= opts.max_passes):
+            if second > opts.relinearise_m:
                 pb.warnings.append(f"after {len(passes)} passes the linearisation's second-order term is still "
-                                   f"{second:.1f} m (smoother.esg.relinearise_m {pb.opts.relinearise_m:g} m)")
+                                   f"{second:.1f} m (smoother.esg.relinearise_m {opts.relinearise_m:g} m)")
             return pb, x, marg, used, passes
-        th = full
+        if not fine and (second <= opts.relinearise_m or len(passes) >= opts.max_passes - 1):
+            fine = True
 
 
 def _calibration(calibration: dict | str) -> dict:
@@ -775,13 +828,14 @@ def predict(log: VoyageLog | str, calibration: dict | str, cfg: Any = None, coef
         mu = np.r_[np.zeros(d), c]
     stats = sv.new_stats()
 
-    def solve(pb):
+    def solve(pb, coarse):
         x = sv.gauss_newton(pb, pb.zero_state(), max_iterations=cfg.max_iterations, stats=stats)
         return x, sv.marginals(pb, x), np.zeros(0, bool)
 
     pb, x, marg, used, passes = _passes(
-        lambda th, prev: EsgProblem(log, cfg, o, use_fixes=False, joint_prior=(mu, cov), theta_est=th, prepared=prev),
-        solve, stats)
+        lambda th, prev, node_s: EsgProblem(log, cfg, o if node_s is None else _coarse(o, node_s),
+                                            use_fixes=False, joint_prior=(mu, cov), theta_est=th, prepared=prev),
+        solve, stats, o)
     sol = make_solution(pb, x, marg, used, stats, wall0, problem_name="esg_predict")
     s = sol.summary
     s["passes"] = passes
