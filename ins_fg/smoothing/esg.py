@@ -15,7 +15,10 @@ computed position and velocity), never the truth:
 * fixes: INS position minus the fix (north, east) ``= J_x x + J_s c + noise``, whose covariance is
   the fix's plus the INS position's own sample noise (level and pick-off white noise).
 
-The problem is linear and runs on the shared solver (:mod:`.solver`) through the INS-output
+Each pass is a linear problem; the spin-axis errors grow to 0.03 rad over 30 days, so the problem
+is relinearised along the output with the previous pass's spin-axis errors removed exactly, until
+the second-order term is below ``relinearise_m`` (docs/esg.md section 6.3; the passes before the
+last on coarse nodes). It runs on the shared solver (:mod:`.solver`) through the INS-output
 problem's machinery: :class:`EsgProblem` is an :class:`~.ins_output.InsOutputProblem` with its own
 construction (same state ``(X, c)``, blocks, forward-filter fix gate, robust reweighting, fit
 status). :func:`smooth_esg` calibrates; :func:`predict` applies a calibration (its coefficients
