@@ -73,6 +73,7 @@ def test_random_rate_process_noise_matches_monte_carlo():
     model = ef.EsgDriftModel(np.full((2, 6), 1e-8), rrw_rts=K, markov_sigma_radps=sig, markov_tau_s=tau,
                              theta_white_rts=0.0)
     lay = ef.layout(model)
+    assert lay.dyn["markov"] == slice(6, 12) and lay.dyn["rw"] == slice(12, 18) and lay.d == 18
     tr = ef.transitions(model, geo, np.array([0, len(t) - 1]))
     # Monte Carlo: rates start at zero; Euler on the 60 s grid with the coupling at each step's middle
     rng = np.random.default_rng(1)
