@@ -2,7 +2,9 @@
 72 h free, over seeds and drift magnitudes; a 30-day ESG voyage smoothed with 60 s nodes; the
 shared solver against GTSAM's Levenberg-Marquardt on the same graph of Python custom factors.
 
-Run: ``.venv/bin/python benchmarks/bench_esg.py [--part accuracy|speed|lm|all] [--seeds N] [--quick]``.
+The ESG monitor correcting a semi-analytic INS on the same voyage (``--part pairing``).
+
+Run: ``.venv/bin/python benchmarks/bench_esg.py [--part accuracy|speed|lm|pairing|all] [--seeds N] [--quick]``.
 Prints one line per figure. The 30-day log is simulated on first use and kept in ``--tmp``.
 """
 from __future__ import annotations
@@ -175,9 +177,69 @@ def lm_versus_solver(tmp: Path, node_counts: list[int]) -> None:
               f"LM / ours = {lm / ours:.0f}x")
 
 
+def pairing(tmp: Path, seeds: list[int]) -> None:
+    """The ESG monitor correcting a semi-analytic INS (the book's pairing): the same voyage and truth,
+    a semi-analytic INS with nav-grade floated gyros and no resets; over the free 72 h the ESG
+    monitor's calibrated prediction (hourly, with its sigma) stands in for the fixes of the
+    INS-output smoother on the semi-analytic log. The monitor's errors are correlated over hours and
+    are taken as independent, so the corrected INS's sigma is optimistic; its error is what counts."""
+    import copy
+
+    from ins_fg.smoothing.ins_output import InsOutputOptions, smooth_ins_output
+
+    print("# pairing: semi-analytic INS corrected by the ESG monitor over the free 72 h (fixes every 2 h before)")
+    cfg = SmootherConfig()
+    for seed in seeds:
+        pe = tmp / f"esg_1_{seed}.mcap"
+        if not pe.exists():
+            simulate(scenario(144.0, 72.0, seed), pe)
+        ps = tmp / f"sa_{seed}.mcap"
+        if not ps.exists():
+            sc = from_dict({"voyage": {"duration_h": 144.0, "route": ROUTE, "speed_kn": 15.0},
+                            "ins": {"type": "semi_analytic", "rate_hz": 1.0, "nav_rate_hz": 1 / 60},
+                            "gyro": {"model": "floated", "bias_sigma_degph": 0.003, "markov_sigma_degph": 0.0005,
+                                     "markov_tau_h": 6.0},
+                            "accel": {"preset": "nav_rlg"},
+                            "fixes": {"enabled": True, "interval_h": 2.0, "sigma_m": 10.0, "outages_h": [[72.01, 145.0]]},
+                            "scenario": {"seed": seed}})
+            simulate(sc, ps)
+        esg, sa = read_log(pe, with_imu=False), read_log(ps, with_imu=False)
+        same = np.abs(np.interp(sa.nav["/truth/nav"].t_s, esg.nav["/truth/nav"].t_s, esg.nav["/truth/nav"].lat_deg)
+                      - sa.nav["/truth/nav"].lat_deg).max()
+        cal = smooth_esg(esg, cfg, EsgOptions(node_interval_s=60.0, t_end_s=72 * 3600.0))
+        p = predict(esg, cal.summary)
+        lat, lon, _, _, _ = p.geodetic()
+        sel = np.arange(0, len(p.t_s), 60)[1:]  # hourly
+        cov = np.zeros((len(sel), 3, 3))
+        cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = p.pos_sigma_ned_m[sel, 1] ** 2, p.pos_sigma_ned_m[sel, 0] ** 2, 1e6
+        f0 = sa.fixes
+        m = f0["t_s"] <= 72 * 3600.0 + 1.0
+        sa_esg = copy.copy(sa)
+        sa_esg.fixes = {"t_s": np.r_[f0["t_s"][m], p.t_s[sel]], "lat_deg": np.r_[f0["lat_deg"][m], lat[sel]],
+                        "lon_deg": np.r_[f0["lon_deg"][m], lon[sel]],
+                        "height_m": np.r_[f0["height_m"][m], np.full(len(sel), np.nan)],
+                        "cov_enu_m2": np.concatenate([f0["cov_enu_m2"][m], cov]),
+                        "kind": list(np.asarray(f0["kind"])[m]) + ["esg"] * len(sel)}
+        s_fix = smooth_ins_output(sa, cfg, InsOutputOptions())
+        s_pair = smooth_ins_output(sa_esg, cfg, InsOutputOptions())
+        ins = sa.nav["/ins/nav"]
+        e_raw = horizontal_error(sa, ins.t_s, frames.ecef_from_lla(ins.lat_deg * DEG, ins.lon_deg * DEG, ins.height_m))
+        e_raw = e_raw[ins.t_s > 72 * 3600.0]
+        e_fix = horizontal_error(sa, s_fix.t_s, s_fix.r_e_m)[s_fix.t_s > 72 * 3600.0]
+        e_pair = horizontal_error(sa, s_pair.t_s, s_pair.r_e_m)[s_pair.t_s > 72 * 3600.0]
+        e_esg = horizontal_error(esg, p.t_s, p.r_e_m)
+
+        def rf(e):
+            return f"RMS {np.sqrt(np.mean(e ** 2)):.0f} m, final {e[-1]:.0f} m"
+
+        print(f"seed {seed} (same truth: {same:.1e} deg): free 72 h: semi-analytic raw {rf(e_raw)}; smoothed with the "
+              f"first 72 h's fixes only {rf(e_fix)}; corrected by the ESG monitor {rf(e_pair)} (fit chi2/dof "
+              f"{s_pair.summary['fit']['cost_per_dof']:.2f}); the ESG monitor itself {rf(e_esg)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=["accuracy", "speed", "lm", "all"], default="all")
+    ap.add_argument("--part", choices=["accuracy", "speed", "lm", "pairing", "all"], default="all")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--scales", default="0.4,1,3", help="multipliers of esg_typical's coefficient spreads")
     ap.add_argument("--quick", action="store_true", help="24 h + 24 h, 2 seeds, one scale; LM at 500 nodes")
@@ -197,6 +259,8 @@ def main() -> None:
                 accuracy(tmp, list(range(1, a.seeds + 1)), [float(s) for s in a.scales.split(",")], 72.0, 60.0, rnd)
     if a.part in ("speed", "all") and not a.quick:
         speed(tmp, a.repeat)
+    if a.part in ("pairing", "all"):
+        pairing(tmp, [1, 2] if a.quick else [1, 2, 3])
     if a.part in ("lm", "all"):
         lm_versus_solver(tmp, [500] if a.quick else [int(n) for n in a.lm_nodes.split(",")])
 
