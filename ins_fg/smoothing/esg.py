@@ -266,7 +266,7 @@ def corrected_output(nav: dict, rd: dict, idx: NDArray, theta_rad: NDArray | Non
     if theta_rad is None:
         lat, lon = nav["lat"][idx], nav["lon"][idx]
         C_ep = C_ei @ C_ic
-        return {"C_ic": C_ic, "lat": lat, "lon": lon, "r": nav["r"][idx], "C_en": nav["C_en"][idx], "C_ep": C_ep}
+        return {"C_ic": C_ic, "lat": lat, "lon": lon, "r": nav["r"][idx], "C_en": frames.C_en(lat, lon), "C_ep": C_ep}
     s_c = rd["s_c"][idx]
     s_true = np.stack([np.einsum("nij,j->ni", exp_so3(theta_rad[:, 3 * j:3 * j + 3]), s_ref_i[j]) for j in range(2)], 1)
     C_ic = wahba(s_true, s_c)
@@ -528,7 +528,9 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
     tn = pb.node_t
     ddr = np.gradient(dr_ne, tn, axis=0) if N > 2 else np.zeros_like(dr_ne)
     v_corr = nav["v_e"][s] - np.einsum("nij,nj->ni", C_en[:, :, :2], ddr)
-    C_pb = np.einsum("nji,njk->nik", pb.node_C_ep_ins, nav["C_eb"][s])
+    rpy = nav["rpy"][s]
+    C_eb_ins = frames.C_en(nav["lat"][s], nav["lon"][s]) @ frames.C_nb_from_rpy(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+    C_pb = np.einsum("nji,njk->nik", pb.node_C_ep_ins, C_eb_ins)
     C_nb = exp_so3(-eps) @ np.swapaxes(C_en, -1, -2) @ base["C_ep"] @ C_pb
     C_eb = frames.C_en(lat_c, lon_c) @ C_nb
     pos_sig = np.c_[dr_sig, np.full(N, pb.cfg.height_sigma_m)]
@@ -623,7 +625,8 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
     return sol
 
 
-def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = None):
+def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = None, wall0: float | None = None,
+               read_s: float = 0.0):
     """Calibrate the ESG drift from a log's fixes, and smooth its trajectory.
 
     Parameters
@@ -632,6 +635,8 @@ def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = 
     cfg : SmootherConfig, optional: the shared settings (robust kernel, reject_probability,
         fixes_every_s, init_pos_sigma_m, height_sigma_m, max_iterations).
     opts : EsgOptions, optional (``[smoother.esg]``).
+    wall0, read_s : float, optional: the caller's start time (``time.perf_counter``) and log read
+        time, s, for the summary's ``runtime_s`` and ``time_s``.
 
     Returns
     -------
@@ -647,10 +652,11 @@ def smooth_esg(log: VoyageLog | str, cfg: Any = None, opts: EsgOptions | None = 
     from ..io.mcap_log import read_log
     from ..smoother import SmootherConfig
 
-    wall0 = time.perf_counter()
+    wall0 = time.perf_counter() if wall0 is None else wall0
     if not isinstance(log, VoyageLog):
+        t0 = time.perf_counter()
         log = read_log(log, with_imu=False)
-    read_s = time.perf_counter() - wall0
+        read_s = time.perf_counter() - t0
     cfg = cfg or SmootherConfig()
     opts = opts or EsgOptions()
     stats = sv.new_stats()
