@@ -80,8 +80,13 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
         raw_imu.check_ins_kind(log)  # a rotating IMU needs its table angles
         return _smooth_raw_imu
     if kind == "esg":
-        raise SmootherError(f"{log.path}: ins.type = 'esg': the ESG INS's drift-coefficient smoother is not in this "
-                            f"build yet")
+        def run_esg(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
+            from .smoothing.esg import EsgOptions, smooth_esg
+
+            opts = EsgOptions.from_dict(cfg.esg) if cfg.esg else None
+            return smooth_esg(log, cfg, opts, wall0, read_s)
+
+        return run_esg
 
     def run(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
         from .smoothing.ins_output import InsOutputOptions, smooth_ins_output

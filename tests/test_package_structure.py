@@ -115,6 +115,8 @@ def _rank(name: str) -> int | None:
         return 2
     if name in ("ins_fg.smoothing.dispatch", "ins_fg.smoothing.dead_reckoning"):
         return 4  # picks or drives a problem: above them all
+    if name == "ins_fg.smoothing.esg":
+        return 3.5  # the ESG problem extends the INS-output one (through its public names)
     if name.startswith("ins_fg.smoothing."):
         return 3  # a problem: raw_imu, ins_output, ...
     if name == "ins_fg.smoother":
@@ -131,6 +133,8 @@ def test_the_smoothing_modules_import_one_way():
             r = _rank(target)
             if target == name or r is None:
                 continue
+            if r == 0 and _rank(name) == 0:
+                continue  # factors use each other (a library of factors, below everything)
             if r >= _rank(name):
                 bad.append(f"{name}:{line} imports {target} (layer {r} from layer {_rank(name)})")
     assert not bad, "\n".join(bad)

@@ -81,6 +81,7 @@ class SmootherConfig:
     problem: str = "auto"
     ins_type: str | None = None
     ins_output: dict = field(default_factory=dict)
+    esg: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.method not in ("batch", "fixed-lag"):
@@ -101,6 +102,8 @@ class SmootherConfig:
             raise SmootherError(f"smoother.problem = {self.problem!r}: expected 'auto', 'raw_imu' or 'ins_output'")
         if not isinstance(self.ins_output, dict):
             raise SmootherError("smoother.ins_output: expected a table of INS-output settings")
+        if not isinstance(self.esg, dict):
+            raise SmootherError("smoother.esg: expected a table of ESG settings")
 
     @classmethod
     def from_dict(cls, d: dict) -> SmootherConfig:

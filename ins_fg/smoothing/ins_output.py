@@ -177,7 +177,7 @@ class InsOutputOptions:
 
 
 # ----------------------------------------------------------------------------- the log
-def _scenario(log: VoyageLog) -> dict | None:
+def scenario_of(log: VoyageLog) -> dict | None:
     run = log.metadata.get("ins_fg.run", {})
     if "scenario_toml" not in run:
         return None
@@ -186,7 +186,7 @@ def _scenario(log: VoyageLog) -> dict | None:
 
 def log_ins_type(log: VoyageLog) -> str | None:
     """The INS type a simulated log says it holds (``None`` for a foreign log)."""
-    sc = _scenario(log)
+    sc = scenario_of(log)
     return None if sc is None else sc.get("ins", {}).get("type", "strapdown")
 
 
@@ -195,7 +195,7 @@ def _fill(opts: InsOutputOptions, log: VoyageLog) -> tuple[InsOutputOptions, str
     from ..sensors.presets import ACCEL_PRESETS, GYRO_PRESETS
 
     o = InsOutputOptions(**asdict(opts))
-    sc = _scenario(log)
+    sc = scenario_of(log)
     src = "the log's scenario" if sc else "the nav_rlg grade (the log has no scenario)"
     gy = sc.get("gyro", {}) if sc else dict(GYRO_PRESETS["nav_rlg"])
     ac = sc.get("accel", {}) if sc else dict(ACCEL_PRESETS["nav_rlg"])
@@ -242,7 +242,7 @@ def _fill(opts: InsOutputOptions, log: VoyageLog) -> tuple[InsOutputOptions, str
     return o, src
 
 
-def _nav_arrays(log: VoyageLog) -> dict:
+def nav_arrays(log: VoyageLog) -> dict:
     nav = log.nav.get("/ins/nav")
     if nav is None or len(nav) < 2:
         raise InsOutputError(f"{log.path}: no /ins/nav output to smooth (the INS-output smoother needs the INS's "
@@ -419,7 +419,7 @@ class InsOutputProblem:
         self.rejected: list[dict] = []
         o, self.param_source = _fill(opts, log)
         self.opts = o
-        nav = _nav_arrays(log)
+        nav = nav_arrays(log)
         if nav["dropped"]:
             self.warnings.append(f"/ins/nav: {nav['dropped']} records with non-finite fields dropped")
         self.nav = nav
@@ -454,7 +454,7 @@ class InsOutputProblem:
         self.g_idx = g_idx
         node_in_g = np.searchsorted(g_idx, node_samp)
         # velocity on the sub-step grid: the mean over each sub-step (the sea's motion averages out)
-        v_s = _window_mean(t, nav["v_e"], t[g_idx], o.substep_s)
+        v_s = window_mean(t, nav["v_e"], t[g_idx], o.substep_s)
         damping = None
         if o.damping == "on":
             from ..ins.platform import damping_gains
@@ -859,7 +859,7 @@ class InsOutputProblem:
         return ok
 
 
-def _window_mean(t: NDArray, y: NDArray, at: NDArray, width_s: float) -> NDArray:
+def window_mean(t: NDArray, y: NDArray, at: NDArray, width_s: float) -> NDArray:
     """Mean of ``y`` (n, k) over ``[at - width/2, at + width/2]`` by cumulative trapezoids."""
     if width_s <= 0 or len(t) < 3:
         return np.stack([np.interp(at, t, y[:, a]) for a in range(y.shape[1])], 1)
@@ -1090,7 +1090,7 @@ def _misfit(fit: dict) -> bool:
     return (not fit["ok"]) or (seg["n"] > 0 and seg["failed"] > 0.1 * seg["n"])
 
 
-def _euler_jacobian(C_nb: NDArray) -> NDArray:
+def euler_jacobian(C_nb: NDArray) -> NDArray:
     """d(roll, pitch, yaw) / d(phi_n) for C_nb -> exp(phi) C_nb, by central differences (n, 3, 3)."""
     h = 1e-6
     J = np.zeros((len(C_nb), 3, 3))
@@ -1149,7 +1149,7 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
         return np.sqrt(np.maximum(np.einsum("nij,njk,nik->ni", H, P, H), 0.0))
 
     pos_sig, vel_sig = sig(Hr), sig(Hv)
-    Je = _euler_jacobian(C_nb_corr)
+    Je = euler_jacobian(C_nb_corr)
     rpy_sig = sig(Je @ Hphi) / DEG
     # drifts per node: the static part through E(t) (and Psi's frames), the dynamic states
     E = dr.static_transition(pb.model, pb.node_t - nav["t"][0])
@@ -1289,4 +1289,5 @@ class InsOutputSolution:
 
 
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
+           "scenario_of", "nav_arrays", "window_mean", "euler_jacobian", "C_nb_at", "C_eb_at",
            "log_ins_type", "NAV_TYPES"]
