@@ -35,11 +35,17 @@ def kitti(tmp_path_factory):
     return out, read_log(out)
 
 
+def meta_notes(log):
+    return log.metadata["ins_fg.log"]["notes_json"]
+
+
 def test_kitti_counts_and_time_base(kitti):
     out, log = kitti
     imu_rows = np.loadtxt(KITTI_IMU, skiprows=1)
     gps_rows = np.loadtxt(KITTI_GPS, skiprows=1, delimiter=",")
-    assert len(log.imu_t_ns) == len(imu_rows) - 1 == 46967  # the first row has no interval
+    # the first row has no interval, and the second follows a 1.9 s pause (its rate cannot stand for it)
+    assert len(log.imu_t_ns) == len(imu_rows) - 2 == 46966
+    assert any("first 2 IMU samples dropped" in n for n in json.loads(meta_notes(log)))
     assert len(log.fixes["lat_deg"]) == len(gps_rows) == 470
     meta = log.metadata["ins_fg.log"]
     assert meta["source"] == "import-csv"
@@ -48,7 +54,7 @@ def test_kitti_counts_and_time_base(kitti):
     assert start_ns == (1317340800 + 46534) * 10**9 + 478375790
     assert meta["start_utc"] == "2011-09-30T12:55:34.47837579Z"
     # sample end times, relative to start_ns, exactly the file's times (to the ns of its text)
-    t_file_ns = np.round((imu_rows[1:, 0] - 46534.478375790000428) * 1e9)
+    t_file_ns = np.round((imu_rows[2:, 0] - 46534.478375790000428) * 1e9)
     assert np.abs(log.imu_t_ns - t_file_ns).max() <= 2000  # float parse of the reference only
     assert np.all(np.diff(log.imu_t_ns) > 0)
     times = _log_times(out)
@@ -59,12 +65,14 @@ def test_kitti_counts_and_time_base(kitti):
 
 def test_kitti_imu_axes_and_gravity(kitti):
     _, log = kitti
-    imu_rows = np.loadtxt(KITTI_IMU, skiprows=1)[1:]
+    rows = np.loadtxt(KITTI_IMU, skiprows=1)
+    imu_rows = rows[2:]
     dt_s = np.diff(np.r_[0, log.imu_t_ns]) / 1e9
-    dt_s[0] = imu_rows[0, 0] - 46534.478375790000428
+    dt_s[0] = imu_rows[0, 0] - rows[1, 0]
+    assert dt_s[0] == pytest.approx(0.01, abs=2e-4)  # a nominal interval: the 1.9 s pause before it is dropped
     f_b = log.imu_dv_mps / dt_s[:, None]
     # forward-left-up sensor mapped to forward-right-down: at rest the specific force is -g along down
-    # (the first sample spans the 1.9 s gap at the start; the mean over the drive averages out the motion)
+    # (the mean over the drive averages out the motion)
     f_mean = log.imu_dv_mps[1:].sum(0) / dt_s[1:].sum()
     assert np.linalg.norm(f_mean) == pytest.approx(9.8, abs=0.05)
     assert f_mean[2] < -9.75 and np.hypot(f_mean[0], f_mean[1]) < 0.5
@@ -277,3 +285,22 @@ def test_a_single_imu_row_without_dt_is_refused(tmp_path):
     assert r.counts == {"/imu": 1} and r.start_ns == 1_500_000_000
     log = read_log(tmp_path / "o.mcap")
     assert np.allclose(log.imu_dv_mps, [[0, 0, 0.5 * G0]], atol=1e-8) and log.imu_t_ns[0] == 0
+
+
+def test_leading_samples_before_a_pause_are_dropped_and_a_later_pause_is_kept(tmp_path):
+    """Without imu.dt, a rate sample's interval is the time since the row before. The rows before the
+    record settles to its rate (a 2 s pause after the first, as in KITTI) cannot stand for the pause:
+    they are dropped with a note. A pause later in the record is written as it is (the smoother
+    bridges it and says so)."""
+    mp = _write(tmp_path, "m.toml", '[imu]\ntime = "t"\ngyro = ["a", "b", "c"]\ngyro_unit = "deg/s"\n'
+                'accel = ["a", "b", "c"]\naccel_unit = "g"\n')
+    t = [0.0, 2.0, 2.01, 2.02, 2.03, 2.04, 2.5, 2.51, 2.52]
+    f = _write(tmp_path, "i.csv", "t,a,b,c\n" + "".join(f"{x:.2f},0,0,1\n" for x in t))
+    r = import_csv([f], mp, tmp_path / "o.mcap")
+    assert r.counts == {"/imu": 7}
+    assert any("first 2 IMU samples dropped" in n for n in r.notes)
+    log = read_log(tmp_path / "o.mcap")
+    dt = np.diff(np.round(np.array(t[1:]) * 1e9).astype(np.int64)) / 1e9
+    # the first sample kept covers one nominal interval (2.00 to 2.01 s); the pause after 2.04 s is kept
+    assert np.allclose(log.imu_dv_mps[:, 2], dt * G0, atol=1e-8) and dt[0] == pytest.approx(0.01)
+    assert log.imu_dv_mps[4, 2] == pytest.approx(0.46 * G0, abs=1e-8)

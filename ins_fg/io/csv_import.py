@@ -66,6 +66,9 @@ ANGLE_UNITS = {"deg": DEG, "rad": 1.0}
 SPEED_UNITS = {"m/s": 1.0, "kn": KNOT, "km/h": 1000.0 / 3600.0}
 TIME_UNITS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 EPOCHS = ("unix", "gps", "seconds_from")
+START_GAP_FACTOR = 1.5
+"""Without a ``dt`` column, leading IMU samples whose interval exceeds this many median intervals
+are dropped (the record pauses after its first rows; the smoother's gap test uses the same factor)."""
 
 _TABLE_KEYS = {"file", "format", "delimiter", "header", "columns", "comment", "skip_rows", "time", "week"}
 _POS_KEYS = {"position", "lat", "lon", "height", "height_m", "angle_unit", "xyz"}
@@ -443,15 +446,23 @@ def _imu(tab: Table, sec: dict, t_ns: NDArray, name: str = "imu") -> tuple[NDArr
             raise InputTableError(f"{tab.path}:{tab.lines[bad[0]]}: {name}.dt: interval {dt_s[bad[0]]} s is not positive")
         keep = slice(0, None)
     else:
-        # the interval of sample k is (t_{k-1}, t_k]: the first sample has none and is dropped
+        # the interval of sample k is (t_{k-1}, t_k]: the first sample has none and is dropped;
+        # so are the samples before the record settles to its rate: a rate read at one instant
+        # after a pause at the start (KITTI: 1.9 s) would stand for the whole pause, and a reader
+        # takes the first sample as one nominal interval long
         dt_s = np.concatenate([[np.nan], dt_ns / 1e9])
-        keep = slice(1, None)
+        first = 1
+        if len(dt_ns) >= 2:
+            long_ = dt_ns > START_GAP_FACTOR * np.median(dt_ns)
+            while first < len(dt_ns) and long_[first - 1]:
+                first += 1
+        keep = slice(first, None)
     dth = gyro if gk == "increment" else gyro * dt_s[:, None]
     dv = acc if ak == "increment" else acc * dt_s[:, None]
     dth, dv = dth[keep] @ C_bs.T, dv[keep] @ C_bs.T
     if not len(dth):
         raise InputTableError(f"{tab.path}: one IMU sample and no {name}.dt column: no interval to integrate over")
-    return t_ns[keep], dth, dv, (0 if keep.start == 0 else 1)
+    return t_ns[keep], dth, dv, keep.start
 
 
 def _imu_blocks(t_ns: NDArray) -> list[slice]:
@@ -524,8 +535,12 @@ def import_csv(files: list[str | Path], map_source: str | Path, out_path: str | 
             t = tb.unix_ns(tab, sec, name)
             if name == "imu":
                 t, dth, dv, dropped = _imu(tab, sec, t)
-                if dropped:
+                if dropped == 1:
                     notes.append(f"{p.name}: first IMU sample dropped (no interval before it; an imu.dt column would give one)")
+                elif dropped > 1:
+                    notes.append(f"{p.name}: first {dropped} IMU samples dropped (no interval before the first; the "
+                                 f"record pauses after the first {dropped - 1} for more than {START_GAP_FACTOR:g} "
+                                 f"median intervals, so their rates cannot stand for the pause)")
                 parts.append((t, dth, dv))
             elif name == "gnss":
                 parts.append((t, *_positions(tab, sec, name, local), _fix_cov(tab, sec, name)))

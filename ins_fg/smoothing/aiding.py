@@ -189,7 +189,9 @@ def heading_aids(recs: list, node_t: NDArray, t_end_s: NDArray, cfg: SmootherCon
 def height_aids(recs: list | None, node_t: NDArray, dt_nom: float, cfg: SmootherConfig) -> dict:
     """The height measurements: minus the ``/depth`` records nearest to each node (within half an
     IMU interval and 0.5 s), or, without a depth gauge, sea level at every node with
-    ``cfg.height_sigma_m``. A dict with ``node``, ``z`` (height, m), ``sigma`` (m), ``topic``."""
+    ``cfg.height_sigma_m`` (``cfg.height_reference = "sea_level"``), or none at all
+    (``"none"``: a land vehicle, topic ``"none"``). A dict with ``node``, ``z`` (height, m),
+    ``sigma`` (m), ``topic``."""
     N = len(node_t)
     if recs:
         dt_ = np.array([r["t_s"] for r in recs], float)
@@ -198,4 +200,6 @@ def height_aids(recs: list | None, node_t: NDArray, dt_nom: float, cfg: Smoother
         j, ok = nearest(dt_, node_t, max(0.5, 0.6 * dt_nom))
         good = ok & np.isfinite(dd[j]) & (ds[j] > 0)
         return {"node": np.nonzero(good)[0], "z": -dd[j][good], "sigma": ds[j][good], "topic": "/depth"}
+    if cfg.height_reference == "none":
+        return {"node": np.zeros(0, int), "z": np.zeros(0), "sigma": np.zeros(0), "topic": "none"}
     return {"node": np.arange(N), "z": np.zeros(N), "sigma": np.full(N, cfg.height_sigma_m), "topic": "sea_level"}

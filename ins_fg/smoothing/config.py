@@ -17,6 +17,13 @@ class SmootherError(InsFgError):
     """The smoother cannot run on this input (names what is wrong)."""
 
 
+HEIGHT_REFERENCES = ("sea_level", "none")
+"""``smoother.height_reference`` without a depth gauge: ``"sea_level"`` (a surface ship: height is
+the sea surface, a slowly varying state, ``height_sigma_m``), ``"none"`` (a land vehicle or an
+aircraft: no height pseudo-measurement, the vertical channel follows the fixes' heights alone).
+A ``/depth`` record is used either way."""
+
+
 @dataclass
 class SmootherConfig:
     """Smoother settings, in the units of their names (TOML section ``[smoother]``).
@@ -60,6 +67,7 @@ class SmootherConfig:
     use_log: bool = True
     use_heading: bool = True
     aids_at_nodes_only: bool = False
+    height_reference: str = "sea_level"
     height_sigma_m: float = 10.0
     sea_surface_sigma_m: float = 100.0
     sea_surface_rw_m_rth: float = 2.0
@@ -91,6 +99,9 @@ class SmootherConfig:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise SmootherError(f"smoother.{k} = {v!r}: expected a positive number")
+        if self.height_reference not in HEIGHT_REFERENCES:
+            raise SmootherError(f"smoother.height_reference = {self.height_reference!r}: expected one of "
+                                f"{', '.join(repr(h) for h in HEIGHT_REFERENCES)}")
         if self.robust not in frobust.KERNELS:
             raise SmootherError(f"smoother.robust = {self.robust!r}: expected one of {', '.join(frobust.KERNELS)}")
         if self.init not in ("log", "gyrocompass"):

@@ -453,7 +453,8 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     if L.sf is not None:
         dvv = dvv / (1.0 + aux0[L.sf_a_cols])
         dth = dth / (1.0 + aux0[L.sf_g_cols])
-    gains = np.array(strapdown.HeightAiding().gains())
+    # the vertical channel is held to the height reference; without one (a land vehicle) it runs free
+    gains = np.array(strapdown.HeightAiding().gains()) if len(p.heightm["node"]) else np.zeros(3)
     x = strapdown.initial_state(r0, v0, C0)
     e3, e33 = np.zeros((0, 3)), np.zeros((0, 3, 3))
     _, R, V, Cs, _ = strapdown.run_kernel(x, dth, dvv, dt, h_ref, gains, np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
@@ -540,8 +541,9 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     Pk = np.linalg.inv(A0s.T @ A0s)
     Ck, rk, vk, zk, auxk = p.x0["C"], p.x0["r"], p.x0["v"], np.zeros(L.nz), np.zeros(L.n_aux)
     all_fix = np.ones(nf, bool)
-    streak = 0
+    streak = streak_v = 0
     reinit: list[int] = []
+    reinit_v: list[int] = []
     ends = segment_ends(p, FILTER_MIN_SEGMENT_S, FILTER_MAX_SEGMENT_S)
     att_lim = (FILTER_RELINEARISE_ATT_RAD / s[0]) ** 2
     k0, seg = 0, 0
@@ -626,6 +628,17 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
                     Lc = np.linalg.cholesky(fmeas.ENU_TO_NED @ fx["cov"][fi] @ fmeas.ENU_TO_NED)
                     ok_h[fi] &= float(np.hypot(*(Lc @ nu)[:2])) <= cfg.coarse_gate_m
                 ok_v[fi] = cv <= thr_v and bool(fx["use_v"][fi])
+                if fx["use_v"][fi] and ok_h[fi]:
+                    if not ok_v[fi]:
+                        streak_v += 1
+                        if streak_v >= 2:
+                            # the same for the vertical channel: without a height reference (a land
+                            # vehicle) nothing else would ever bring it back to the fixes
+                            P = P * (cv / thr_v)
+                            ok_v[fi] = True
+                            reinit_v.append(fi)
+                    else:
+                        streak_v = 0
                 rows = np.nonzero([ok_h[fi], ok_h[fi], ok_h[fi] and ok_v[fi]])[0]
                 if len(rows) == 0:
                     continue
@@ -652,7 +665,7 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     if N == 1:
         C[0], r[0], v[0] = p.x0["C"], p.x0["r"], p.x0["v"]
     return {"x": State(C, r, v, z, aux), "fix_h_ok": ok_h, "fix_v_ok": ok_v, "fix_chi2_h": c2h, "fix_chi2_v": c2v,
-            "reinitialised_at": reinit}
+            "reinitialised_at": reinit, "vertical_reinitialised_at": reinit_v}
 
 # ----------------------------------------------------------------------------- the graph
 class Layout:

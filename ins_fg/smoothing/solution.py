@@ -317,10 +317,11 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
                     "prior_sigma": float(L.aux_prior_sigma[c] / PPM),
                     "truth": sf_truth(sensor, ax) / PPM if truth else None}
     j = L.aux.start + L.hs
-    params["sea_surface_height_m"] = {"estimate": float(np.mean(x.aux[:, L.hs])),
-                                      "sigma": float(np.sqrt(cov[len(cov) // 2, j, j])),
-                                      "prior_sigma": cfg.sea_surface_sigma_m,
-                                      "truth": 0.0 if truth else None}
+    if p.heightm["topic"] == "sea_level":
+        params["sea_surface_height_m"] = {"estimate": float(np.mean(x.aux[:, L.hs])),
+                                          "sigma": float(np.sqrt(cov[len(cov) // 2, j, j])),
+                                          "prior_sigma": cfg.sea_surface_sigma_m,
+                                          "truth": 0.0 if truth else None}
     if p.use_aux:
         sc_toml = {}
         if "scenario_toml" in run:
