@@ -58,6 +58,24 @@ class Solution:
     summary: dict
     start_ns: int = 0
 
+    def position_at(self, t_s: NDArray) -> NDArray:
+        """ECEF position (m), (n, 3), at times ``t_s`` (s since the log's start) within the nodes:
+        the cubic Hermite curve through the node positions with the node velocities as its
+        slopes (exact for constant acceleration between nodes). Times outside are refused."""
+        t_s = np.atleast_1d(np.asarray(t_s, float))
+        if len(self.t_s) < 2:
+            raise ValueError("Solution.position_at: the solution has fewer than two nodes")
+        if t_s.size and (t_s.min() < self.t_s[0] - 1e-9 or t_s.max() > self.t_s[-1] + 1e-9):
+            raise ValueError(f"Solution.position_at: times {t_s.min():.3f} to {t_s.max():.3f} s lie outside the "
+                             f"nodes ({self.t_s[0]:.3f} to {self.t_s[-1]:.3f} s)")
+        j = np.clip(np.searchsorted(self.t_s, t_s, side="right") - 1, 0, len(self.t_s) - 2)
+        h = (self.t_s[j + 1] - self.t_s[j])[:, None]
+        u = (t_s[:, None] - self.t_s[j][:, None]) / h
+        h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+        h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+        return (h00 * self.r_e_m[j] + h10 * h * self.v_e_mps[j] + h01 * self.r_e_m[j + 1]
+                + h11 * h * self.v_e_mps[j + 1])
+
     def geodetic(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
         """lat_deg, lon_deg, height_m, vel_ned_mps (n, 3), rpy_deg (n, 3), heading in [0, 360)."""
         lat, lon, h = frames.lla_from_ecef(self.r_e_m)
