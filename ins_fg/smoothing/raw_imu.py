@@ -417,12 +417,16 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
 
 
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
-                 k0: int, k1: int, aids: tuple = ()) -> tuple[NDArray, NDArray, NDArray]:
+                 k0: int, k1: int, aids: tuple = (), state: NDArray | None = None, return_state: bool = False):
     """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
     ([accel, gyro] bias, m/s^2 and rad/s) and the scale factors in ``aux0`` removed: the node
     states ``C, r, v`` of nodes ``k0 .. k1`` (numba kernel, no resets). For each aid dict in
     ``aids``, the offsets ``dC``, ``dv`` of its samples in this span from their nodes are filled
-    in (in place)."""
+    in (in place).
+
+    ``state``: the kernel state at node ``k0`` of an earlier call (``C0, r0, v0`` its node state),
+    to continue that dead reckoning exactly (its sample history and height loop included); with
+    ``return_state`` the kernel state at node ``k1`` is returned as a fourth value."""
     a, b_node = int(p.node_n[k0]), int(p.node_n[k1])
     # run on past the last node far enough to reach the aids attached to it
     b = b_node
@@ -438,7 +442,8 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     C[0], r[0], v[0] = C0, r0, v0
     if b_node <= a:
         C[1:], r[1:], v[1:] = C0, r0, v0
-        return C, r, v
+        x0 = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
+        return (C, r, v, x0) if return_state else (C, r, v)
     rep = p.sample_rep[a:b]
     gap = bool((rep > 1).any())
     dth, dvv = p.dth_rad[a:b], p.dv_mps[a:b]
@@ -455,11 +460,21 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
         dth = dth / (1.0 + aux0[L.sf_g_cols])
     # the vertical channel is held to the height reference; without one (a land vehicle) it runs free
     gains = np.array(strapdown.HeightAiding().gains()) if len(p.heightm["node"]) else np.zeros(3)
-    x = strapdown.initial_state(r0, v0, C0)
+    x = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
     e3, e33 = np.zeros((0, 3)), np.zeros((0, 3, 3))
-    _, R, V, Cs, _ = strapdown.run_kernel(x, dth, dvv, dt, h_ref, gains, np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
-                                          1e30, 1, 1, e3, False, False, 0.0, 0.0, np.zeros(0, np.int64), e3, e33,
-                                          np.zeros(4))
+
+    def run(lo, hi):
+        return strapdown.run_kernel(x, dth[lo:hi], dvv[lo:hi], dt, h_ref[lo:hi], gains, np.zeros(0, np.int64),
+                                    np.zeros(0), np.zeros(0), 1e30, 1, 1, e3, False, False, 0.0, 0.0,
+                                    np.zeros(0, np.int64), e3, e33, np.zeros(4))[1:4]
+
+    # to node k1, then (for the aids attached to it) on past it; the kernel state at k1 in between
+    n_node = int(np.sum(rep[:b_node - a])) if gap else b_node - a
+    R, V, Cs = run(0, n_node)
+    x_node = x.copy()
+    if len(dth) > n_node:
+        R2, V2, C2 = run(n_node, len(dth))
+        R, V, Cs = np.concatenate([R, R2]), np.concatenate([V, V2]), np.concatenate([Cs, C2])
     end_of = np.cumsum(rep) - 1 if gap else np.arange(b - a)
     ii = end_of[p.node_n[k0 + 1:k1 + 1] - 1 - a]
     C[1:], r[1:], v[1:] = Cs[ii], R[ii], V[ii]
@@ -477,7 +492,7 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
             w = (frames.gravity_ecef(r[kn]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[kn])) * tau
             aid["w"][m] = w
             aid["u"][m] = np.einsum("nji,nj->ni", C[kn], V[q] - v[kn] - w)
-    return C, r, v
+    return (C, r, v, x_node) if return_state else (C, r, v)
 
 
 def segment_ends(p: Prepared, min_s: float, max_s: float) -> NDArray:
@@ -547,32 +562,57 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     ends = segment_ends(p, FILTER_MIN_SEGMENT_S, FILTER_MAX_SEGMENT_S)
     att_lim = (FILTER_RELINEARISE_ATT_RAD / s[0]) ** 2
     k0, seg = 0, 0
+    fix_node_set = np.unique(fx["node"]) if nf else np.zeros(0, int)
     while k0 < N - 1:
         k1 = int(ends[k0])
         b6 = L.H_b @ zk
-        Cs, rs, vs = dead_reckon(p, L, Ck, rk, vk, b6, auxk, k0, k1, (p.headm, p.logm))
         n = k1 - k0 + 1
-        xs = State(Cs, rs, vs, np.repeat(zk[None], n, 0), np.repeat(auxk[None], n, 0))
-        blocks = residual_blocks(p, L, xs, ones["fix"], ones["head"], ones["log"], all_fix, k0, k1 + 1, bhi=k1,
-                                 xoff=k0, with_prior=False)
+        # the segment's dead-reckoned track and its linearised rows, built chunk by chunk (to each
+        # fix node in turn) as the filter reaches them: a restart at a fix then costs no dead
+        # reckoning of the rest of the segment. Each chunk continues the one before exactly.
+        xs = State(np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3)), np.repeat(zk[None], n, 0),
+                   np.repeat(auxk[None], n, 0))
+        xs.C[0], xs.r[0], xs.v[0] = Ck, rk, vk
+        between = (np.empty((n - 1, D, D)), np.empty((n - 1, D, D)), np.empty((n - 1, D)))
         meas: dict[int, list] = {}
-        fix_rows = np.nonzero((fx["node"] >= k0) & (fx["node"] <= k1))[0] if nf else np.zeros(0, int)
-        between = None
-        for kind, keys, As, bb in blocks:
-            if kind == "between":
-                between = (As[0] * s[None, None, :], As[1] * s[None, None, :], bb)
-                continue
-            for q in range(len(keys)):
-                kk = int(keys[q, 0])
-                if kk == k0 and seg > 0:
-                    continue  # used at the end of the previous segment
-                fi = int(fix_rows[q]) if kind == "fix" else -1
-                meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+        cuts = fix_node_set[(fix_node_set > k0) & (fix_node_set < k1)]
+        chunk_ends = list(np.r_[cuts, k1].astype(int))
+        kstate = None
+
+        def build(a: int, b: int) -> None:
+            """Dead-reckon nodes ``a .. b`` of the segment on from node ``a`` and linearise their rows."""
+            nonlocal kstate
+            ja, jb = a - k0, b - k0
+            Cs, rs, vs, kstate = dead_reckon(p, L, xs.C[ja], xs.r[ja], xs.v[ja], b6, auxk, a, b, (p.headm, p.logm),
+                                             state=kstate, return_state=True)
+            xs.C[ja:jb + 1], xs.r[ja:jb + 1], xs.v[ja:jb + 1] = Cs, rs, vs
+            blocks = residual_blocks(p, L, xs.sub(ja, jb + 1), ones["fix"], ones["head"], ones["log"], all_fix, a,
+                                     b + 1, bhi=b, xoff=a, with_prior=False)
+            fix_rows = np.nonzero((fx["node"] >= a) & (fx["node"] <= b))[0] if nf else np.zeros(0, int)
+            for kind, keys, As, bb in blocks:
+                if kind == "between":
+                    between[0][ja:jb] = As[0] * s[None, None, :]
+                    between[1][ja:jb] = As[1] * s[None, None, :]
+                    between[2][ja:jb] = bb
+                    continue
+                for q in range(len(keys)):
+                    kk = int(keys[q, 0])
+                    if kk == a and (seg > 0 or a > k0):
+                        continue  # used at the end of the previous segment or chunk
+                    fi = int(fix_rows[q]) if kind == "fix" else -1
+                    meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+
+        built = int(chunk_ends.pop(0))
+        build(k0, built)
         dx = np.zeros(D)
         P = Pk
         est = np.zeros((n, D))
         for j in range(n):
             k = k0 + j
+            if k > built:
+                b_end = int(chunk_ends.pop(0))
+                build(built, b_end)
+                built = b_end
             if j > 0:
                 Ai, Aj, bb = between[0][j - 1], between[1][j - 1], between[2][j - 1]
                 Ainv = np.linalg.inv(Aj)
