@@ -36,12 +36,17 @@ def cfg():
     return SmootherConfig.load(str(bk.CONFIG))
 
 
-def test_ins_fg_is_at_least_as_accurate_as_gtsams_example_on_kitti(kitti, cfg):
+@pytest.fixture(scope="module")
+def sol10(kitti, cfg):
+    return smooth(bk.with_fixes(kitti, bk.split(len(kitti.fixes["t_s"]), 10)[0]), cfg)
+
+
+def test_ins_fg_is_at_least_as_accurate_as_gtsams_example_on_kitti(kitti, sol10):
     used, held = bk.split(len(kitti.fixes["t_s"]), 10)
     assert used.sum() == 47 and held.sum() == 422
     g = bk.run_gtsam(10, repeat=1)
     assert g["held_out"] == 422 and g["rms_m"] == pytest.approx(GTSAM_RMS_M, abs=0.01)
-    sol = smooth(bk.with_fixes(kitti, used), cfg)
+    sol = sol10
     e = bk.score_ins_fg(sol, kitti, held)
     rms = float(np.sqrt(np.mean(e**2)))
     s = sol.summary
@@ -90,3 +95,23 @@ def test_the_forward_filter_takes_the_vertical_back_after_it_has_gone_wrong(kitt
     k = p.fixes["node"]
     h_err = np.abs(np.linalg.norm(f["x"].r[k], axis=1) - np.linalg.norm(p.fixes["r_e"], axis=1))
     assert h_err[2:].max() < 0.5
+
+
+def test_a_moving_start_across_a_turn_points_the_car_by_its_gyros_not_by_the_chord(kitti, cfg, sol10):
+    """With every 20th fix the start comes from fixes 1 and 20, 19 s apart, while the car turns
+    (heading 27 to 118 to 62 deg): the chord cuts the corner. The start now points the car by the
+    mean of its forward axis over the chord (from the gyros) and turns the chord velocity back by
+    the same rotation: heading 23 deg against the smoothed 29.5 deg (the chord gave 69 deg), speed
+    6.5 against 8.3 m/s (the chord gave 4.8)."""
+    from ins_fg import frames
+    from ins_fg.units import DEG
+
+    lat, lon, _, vn, rpy = sol10.geodetic()
+    C_en = frames.C_en(lat[0] * DEG, lon[0] * DEG)
+    lg = bk.with_fixes(kitti, bk.split(len(kitti.fixes["t_s"]), 20)[0])
+    c, _ = fill_imu_defaults(cfg, lg)
+    p = prepare(lg, c)
+    assert "2.9 to 21.9 s" in p.x0["source"] and p.x0["motion_start"]
+    head = frames.rpy_from_C_nb(C_en.T @ p.x0["C"])[2] / DEG
+    assert abs((head - rpy[0, 2] + 180.0) % 360.0 - 180.0) < 10.0
+    assert np.linalg.norm(C_en.T @ p.x0["v"] - vn[0]) < 2.5

@@ -204,22 +204,53 @@ def first_motion(fx: dict, keep: NDArray) -> tuple | None:
 
 
 def motion_start(dth, dv, imu_t_ns, t0_ns: int, t_a: float, r_a: NDArray, t_b: float, r_b: NDArray) -> dict:
-    """Initial state of a moving vehicle from two fixes and the IMU between them: velocity from
-    the fixes, attitude from Wahba's problem on two vector pairs, the mean specific force against
-    the upward gravity (the vehicle's own acceleration, unknown, tilts it by a/g) and the hull's
-    forward axis against the direction of motion (a ship's drift angle, a car's slip, are a few
-    degrees). Coarse on purpose: the prior is loose and the forward filter refines it."""
+    """Initial state of a moving vehicle from two fixes and the IMU up to the second: attitude from
+    Wahba's problem on two vector pairs, velocity from the fixes' chord.
+
+    The gyros give the hull's attitude over ``[t0, t_b]`` relative to its attitude at the start
+    (super-samples of about 0.1 s, composed exactly). Resolved in the start frame, the mean
+    specific force over the chord is matched with the upward gravity (the vehicle's own
+    acceleration, unknown, tilts it by a/g), and the mean of the hull's forward axis over the chord
+    with the chord's direction (a ship's drift angle, a car's slip, are a few degrees). On a straight
+    run that mean is the forward axis itself; a car that turns between the fixes is pointed by the
+    mean, not by the chord, which cuts the corner. The start velocity is the chord velocity
+    turned back by the same rotation (the mean forward axis to the start's), divided by the mean
+    axis' length (a turn shortens the chord against the distance run). Coarse on purpose: the
+    prior is loose and the forward filter refines it."""
     t_s = np.asarray(imu_t_ns, np.int64) / 1e9
-    m = (t_s > t_a) & (t_s <= t_b)
+    nb = int(np.searchsorted(t_s, t_b, side="right"))
+    dt_nom = float(np.median(np.diff(t_s[:max(nb, 2)]))) if nb > 1 else 0.01
+    step = max(1, int(round(0.1 / max(dt_nom, 1e-6))))
+    starts = np.arange(0, nb, step)
+    ends = np.minimum(starts + step, nb)
+    ss_th, ss_dv = fimu.supersample(dth[:nb], dv[:nb], starts, ends)
+    E = exp_so3(ss_th)
+    R = np.empty((len(starts) + 1, 3, 3))  # body at each super-sample boundary, in start-body axes
+    R[0] = np.eye(3)
+    for q in range(len(starts)):
+        R[q + 1] = R[q] @ E[q]
+    t_end = t_s[ends - 1]
+    m = (t_end > t_a) & (t_end <= t_b)
+    if not m.any():
+        m = np.zeros(len(starts), bool)
+        m[-1] = True
     v = (r_b - r_a) / (t_b - t_a)
-    f_b = dv[m].sum(axis=0) / max(t_b - t_a, 1e-9)
+    f_b = np.einsum("nij,nj->i", R[:-1][m], ss_dv[m]) / max(t_b - t_a, 1e-9)
+    w = R[1:][m][:, :, 0].mean(axis=0)  # the mean forward axis over the chord
+    w_len = float(np.linalg.norm(w))
+    w_dir = w / w_len if w_len > 1e-9 else np.array([1.0, 0.0, 0.0])
     up = -frames.gravity_ecef(r_a[None])[0]
     B = np.outer(up / np.linalg.norm(up), f_b / np.linalg.norm(f_b)) + \
-        0.3 * np.outer(v / np.linalg.norm(v), np.array([1.0, 0.0, 0.0]))
+        0.3 * np.outer(v / np.linalg.norm(v), w_dir)
     U, _, Vt = np.linalg.svd(B)
     C = U @ np.diag([1.0, 1.0, np.linalg.det(U) * np.linalg.det(Vt)]) @ Vt
-    r0 = r_a + v * (t0_ns / 1e9 - t_a)
-    return {"C": C, "r": r0, "v": v, "source": f"the fixes' track at {t_a:.1f} to {t_b:.1f} s (moving, no /ins/nav)",
+    # the rotation (start-body axes) that takes the mean forward axis to the start's forward axis
+    ax = np.cross(w_dir, [1.0, 0.0, 0.0])
+    ang = float(np.arctan2(np.linalg.norm(ax), w_dir[0]))
+    turn = exp_so3(ax / np.linalg.norm(ax) * ang) if np.linalg.norm(ax) > 1e-12 else np.eye(3)
+    v0 = C @ turn @ C.T @ v / max(w_len, 0.5)
+    r0 = r_a + v0 * (t0_ns / 1e9 - t_a)
+    return {"C": C, "r": r0, "v": v0, "source": f"the fixes' track at {t_a:.1f} to {t_b:.1f} s (moving, no /ins/nav)",
             "motion_start": True}
 
 
