@@ -14,9 +14,10 @@ fixes. Per split the script prints one line per program.
   detected" (gtsam 4.3.0): the first pose's prior and every GPS factor give the rotation zero
   precision (``Diagonal.Precisions([0, 0, 0, ...])``), the velocity prior is 1000 m/s and the
   initial guess is a level, east-pointing car at rest, so the heading, linearised about that guess,
-  is all but unobserved, and the Cholesky factorisation of the normal equations meets a pivot it
-  takes for zero. QR factorises the whitened Jacobian itself, without squaring its condition
-  number, and goes through. Its ``optimize`` is called as ``main()`` calls it, with only
+  is all but unobserved: the information matrix of that first update has a condition number of
+  2e18 (eigenvalues 1.4e-9 to 3e9), beyond the Cholesky factorisation of the normal equations in
+  double precision. QR factorises the whitened Jacobian itself (condition number 1.5e9, the
+  square root) and goes through. Its ``optimize`` is called as ``main()`` calls it, with only
   ``gps_skip`` varied; its per-step printing goes to /dev/null. The runtime is that of
   ``optimize`` plus the final ``calculateEstimate`` (loading excluded), and also with its printing
   switched off.
