@@ -204,22 +204,53 @@ def first_motion(fx: dict, keep: NDArray) -> tuple | None:
 
 
 def motion_start(dth, dv, imu_t_ns, t0_ns: int, t_a: float, r_a: NDArray, t_b: float, r_b: NDArray) -> dict:
-    """Initial state of a moving vehicle from two fixes and the IMU between them: velocity from
-    the fixes, attitude from Wahba's problem on two vector pairs, the mean specific force against
-    the upward gravity (the vehicle's own acceleration, unknown, tilts it by a/g) and the hull's
-    forward axis against the direction of motion (a ship's drift angle, a car's slip, are a few
-    degrees). Coarse on purpose: the prior is loose and the forward filter refines it."""
+    """Initial state of a moving vehicle from two fixes and the IMU up to the second: attitude from
+    Wahba's problem on two vector pairs, velocity from the fixes' chord.
+
+    The gyros give the hull's attitude over ``[t0, t_b]`` relative to its attitude at the start
+    (super-samples of about 0.1 s, composed exactly). Resolved in the start frame, the mean
+    specific force over the chord is matched with the upward gravity (the vehicle's own
+    acceleration, unknown, tilts it by a/g), and the mean of the hull's forward axis over the chord
+    with the chord's direction (a ship's drift angle, a car's slip, are a few degrees). On a straight
+    run that mean is the forward axis itself; a car that turns between the fixes is pointed by the
+    mean, not by the chord, which cuts the corner. The start velocity is the chord velocity
+    turned back by the same rotation (the mean forward axis to the start's), divided by the mean
+    axis' length (a turn shortens the chord against the distance run). Coarse on purpose: the
+    prior is loose and the forward filter refines it."""
     t_s = np.asarray(imu_t_ns, np.int64) / 1e9
-    m = (t_s > t_a) & (t_s <= t_b)
+    nb = int(np.searchsorted(t_s, t_b, side="right"))
+    dt_nom = float(np.median(np.diff(t_s[:max(nb, 2)]))) if nb > 1 else 0.01
+    step = max(1, int(round(0.1 / max(dt_nom, 1e-6))))
+    starts = np.arange(0, nb, step)
+    ends = np.minimum(starts + step, nb)
+    ss_th, ss_dv = fimu.supersample(dth[:nb], dv[:nb], starts, ends)
+    E = exp_so3(ss_th)
+    R = np.empty((len(starts) + 1, 3, 3))  # body at each super-sample boundary, in start-body axes
+    R[0] = np.eye(3)
+    for q in range(len(starts)):
+        R[q + 1] = R[q] @ E[q]
+    t_end = t_s[ends - 1]
+    m = (t_end > t_a) & (t_end <= t_b)
+    if not m.any():
+        m = np.zeros(len(starts), bool)
+        m[-1] = True
     v = (r_b - r_a) / (t_b - t_a)
-    f_b = dv[m].sum(axis=0) / max(t_b - t_a, 1e-9)
+    f_b = np.einsum("nij,nj->i", R[:-1][m], ss_dv[m]) / max(t_b - t_a, 1e-9)
+    w = R[1:][m][:, :, 0].mean(axis=0)  # the mean forward axis over the chord
+    w_len = float(np.linalg.norm(w))
+    w_dir = w / w_len if w_len > 1e-9 else np.array([1.0, 0.0, 0.0])
     up = -frames.gravity_ecef(r_a[None])[0]
     B = np.outer(up / np.linalg.norm(up), f_b / np.linalg.norm(f_b)) + \
-        0.3 * np.outer(v / np.linalg.norm(v), np.array([1.0, 0.0, 0.0]))
+        0.3 * np.outer(v / np.linalg.norm(v), w_dir)
     U, _, Vt = np.linalg.svd(B)
     C = U @ np.diag([1.0, 1.0, np.linalg.det(U) * np.linalg.det(Vt)]) @ Vt
-    r0 = r_a + v * (t0_ns / 1e9 - t_a)
-    return {"C": C, "r": r0, "v": v, "source": f"the fixes' track at {t_a:.1f} to {t_b:.1f} s (moving, no /ins/nav)",
+    # the rotation (start-body axes) that takes the mean forward axis to the start's forward axis
+    ax = np.cross(w_dir, [1.0, 0.0, 0.0])
+    ang = float(np.arctan2(np.linalg.norm(ax), w_dir[0]))
+    turn = exp_so3(ax / np.linalg.norm(ax) * ang) if np.linalg.norm(ax) > 1e-12 else np.eye(3)
+    v0 = C @ turn @ C.T @ v / max(w_len, 0.5)
+    r0 = r_a + v0 * (t0_ns / 1e9 - t_a)
+    return {"C": C, "r": r0, "v": v0, "source": f"the fixes' track at {t_a:.1f} to {t_b:.1f} s (moving, no /ins/nav)",
             "motion_start": True}
 
 
@@ -417,12 +448,16 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
 
 
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
-                 k0: int, k1: int, aids: tuple = ()) -> tuple[NDArray, NDArray, NDArray]:
+                 k0: int, k1: int, aids: tuple = (), state: NDArray | None = None, return_state: bool = False):
     """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
     ([accel, gyro] bias, m/s^2 and rad/s) and the scale factors in ``aux0`` removed: the node
     states ``C, r, v`` of nodes ``k0 .. k1`` (numba kernel, no resets). For each aid dict in
     ``aids``, the offsets ``dC``, ``dv`` of its samples in this span from their nodes are filled
-    in (in place)."""
+    in (in place).
+
+    ``state``: the kernel state at node ``k0`` of an earlier call (``C0, r0, v0`` its node state),
+    to continue that dead reckoning exactly (its sample history and height loop included); with
+    ``return_state`` the kernel state at node ``k1`` is returned as a fourth value."""
     a, b_node = int(p.node_n[k0]), int(p.node_n[k1])
     # run on past the last node far enough to reach the aids attached to it
     b = b_node
@@ -438,7 +473,8 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     C[0], r[0], v[0] = C0, r0, v0
     if b_node <= a:
         C[1:], r[1:], v[1:] = C0, r0, v0
-        return C, r, v
+        x0 = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
+        return (C, r, v, x0) if return_state else (C, r, v)
     rep = p.sample_rep[a:b]
     gap = bool((rep > 1).any())
     dth, dvv = p.dth_rad[a:b], p.dv_mps[a:b]
@@ -453,12 +489,23 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     if L.sf is not None:
         dvv = dvv / (1.0 + aux0[L.sf_a_cols])
         dth = dth / (1.0 + aux0[L.sf_g_cols])
-    gains = np.array(strapdown.HeightAiding().gains())
-    x = strapdown.initial_state(r0, v0, C0)
+    # the vertical channel is held to the height reference; without one (a land vehicle) it runs free
+    gains = np.array(strapdown.HeightAiding().gains()) if len(p.heightm["node"]) else np.zeros(3)
+    x = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
     e3, e33 = np.zeros((0, 3)), np.zeros((0, 3, 3))
-    _, R, V, Cs, _ = strapdown.run_kernel(x, dth, dvv, dt, h_ref, gains, np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
-                                          1e30, 1, 1, e3, False, False, 0.0, 0.0, np.zeros(0, np.int64), e3, e33,
-                                          np.zeros(4))
+
+    def run(lo, hi):
+        return strapdown.run_kernel(x, dth[lo:hi], dvv[lo:hi], dt, h_ref[lo:hi], gains, np.zeros(0, np.int64),
+                                    np.zeros(0), np.zeros(0), 1e30, 1, 1, e3, False, False, 0.0, 0.0,
+                                    np.zeros(0, np.int64), e3, e33, np.zeros(4))[1:4]
+
+    # to node k1, then (for the aids attached to it) on past it; the kernel state at k1 in between
+    n_node = int(np.sum(rep[:b_node - a])) if gap else b_node - a
+    R, V, Cs = run(0, n_node)
+    x_node = x.copy()
+    if len(dth) > n_node:
+        R2, V2, C2 = run(n_node, len(dth))
+        R, V, Cs = np.concatenate([R, R2]), np.concatenate([V, V2]), np.concatenate([Cs, C2])
     end_of = np.cumsum(rep) - 1 if gap else np.arange(b - a)
     ii = end_of[p.node_n[k0 + 1:k1 + 1] - 1 - a]
     C[1:], r[1:], v[1:] = Cs[ii], R[ii], V[ii]
@@ -476,7 +523,7 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
             w = (frames.gravity_ecef(r[kn]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[kn])) * tau
             aid["w"][m] = w
             aid["u"][m] = np.einsum("nji,nj->ni", C[kn], V[q] - v[kn] - w)
-    return C, r, v
+    return (C, r, v, x_node) if return_state else (C, r, v)
 
 
 def segment_ends(p: Prepared, min_s: float, max_s: float) -> NDArray:
@@ -540,37 +587,63 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     Pk = np.linalg.inv(A0s.T @ A0s)
     Ck, rk, vk, zk, auxk = p.x0["C"], p.x0["r"], p.x0["v"], np.zeros(L.nz), np.zeros(L.n_aux)
     all_fix = np.ones(nf, bool)
-    streak = 0
+    streak = streak_v = 0
     reinit: list[int] = []
+    reinit_v: list[int] = []
     ends = segment_ends(p, FILTER_MIN_SEGMENT_S, FILTER_MAX_SEGMENT_S)
     att_lim = (FILTER_RELINEARISE_ATT_RAD / s[0]) ** 2
     k0, seg = 0, 0
+    fix_node_set = np.unique(fx["node"]) if nf else np.zeros(0, int)
     while k0 < N - 1:
         k1 = int(ends[k0])
         b6 = L.H_b @ zk
-        Cs, rs, vs = dead_reckon(p, L, Ck, rk, vk, b6, auxk, k0, k1, (p.headm, p.logm))
         n = k1 - k0 + 1
-        xs = State(Cs, rs, vs, np.repeat(zk[None], n, 0), np.repeat(auxk[None], n, 0))
-        blocks = residual_blocks(p, L, xs, ones["fix"], ones["head"], ones["log"], all_fix, k0, k1 + 1, bhi=k1,
-                                 xoff=k0, with_prior=False)
+        # the segment's dead-reckoned track and its linearised rows, built chunk by chunk (to each
+        # fix node in turn) as the filter reaches them: a restart at a fix then costs no dead
+        # reckoning of the rest of the segment. Each chunk continues the one before exactly.
+        xs = State(np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3)), np.repeat(zk[None], n, 0),
+                   np.repeat(auxk[None], n, 0))
+        xs.C[0], xs.r[0], xs.v[0] = Ck, rk, vk
+        between = (np.empty((n - 1, D, D)), np.empty((n - 1, D, D)), np.empty((n - 1, D)))
         meas: dict[int, list] = {}
-        fix_rows = np.nonzero((fx["node"] >= k0) & (fx["node"] <= k1))[0] if nf else np.zeros(0, int)
-        between = None
-        for kind, keys, As, bb in blocks:
-            if kind == "between":
-                between = (As[0] * s[None, None, :], As[1] * s[None, None, :], bb)
-                continue
-            for q in range(len(keys)):
-                kk = int(keys[q, 0])
-                if kk == k0 and seg > 0:
-                    continue  # used at the end of the previous segment
-                fi = int(fix_rows[q]) if kind == "fix" else -1
-                meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+        cuts = fix_node_set[(fix_node_set > k0) & (fix_node_set < k1)]
+        chunk_ends = list(np.r_[cuts, k1].astype(int))
+        kstate = None
+
+        def build(a: int, b: int) -> None:
+            """Dead-reckon nodes ``a .. b`` of the segment on from node ``a`` and linearise their rows."""
+            nonlocal kstate
+            ja, jb = a - k0, b - k0
+            Cs, rs, vs, kstate = dead_reckon(p, L, xs.C[ja], xs.r[ja], xs.v[ja], b6, auxk, a, b, (p.headm, p.logm),
+                                             state=kstate, return_state=True)
+            xs.C[ja:jb + 1], xs.r[ja:jb + 1], xs.v[ja:jb + 1] = Cs, rs, vs
+            blocks = residual_blocks(p, L, xs.sub(ja, jb + 1), ones["fix"], ones["head"], ones["log"], all_fix, a,
+                                     b + 1, bhi=b, xoff=a, with_prior=False)
+            fix_rows = np.nonzero((fx["node"] >= a) & (fx["node"] <= b))[0] if nf else np.zeros(0, int)
+            for kind, keys, As, bb in blocks:
+                if kind == "between":
+                    between[0][ja:jb] = As[0] * s[None, None, :]
+                    between[1][ja:jb] = As[1] * s[None, None, :]
+                    between[2][ja:jb] = bb
+                    continue
+                for q in range(len(keys)):
+                    kk = int(keys[q, 0])
+                    if kk == a and (seg > 0 or a > k0):
+                        continue  # used at the end of the previous segment or chunk
+                    fi = int(fix_rows[q]) if kind == "fix" else -1
+                    meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+
+        built = int(chunk_ends.pop(0))
+        build(k0, built)
         dx = np.zeros(D)
         P = Pk
         est = np.zeros((n, D))
         for j in range(n):
             k = k0 + j
+            if k > built:
+                b_end = int(chunk_ends.pop(0))
+                build(built, b_end)
+                built = b_end
             if j > 0:
                 Ai, Aj, bb = between[0][j - 1], between[1][j - 1], between[2][j - 1]
                 Ainv = np.linalg.inv(Aj)
@@ -626,6 +699,17 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
                     Lc = np.linalg.cholesky(fmeas.ENU_TO_NED @ fx["cov"][fi] @ fmeas.ENU_TO_NED)
                     ok_h[fi] &= float(np.hypot(*(Lc @ nu)[:2])) <= cfg.coarse_gate_m
                 ok_v[fi] = cv <= thr_v and bool(fx["use_v"][fi])
+                if fx["use_v"][fi] and ok_h[fi]:
+                    if not ok_v[fi]:
+                        streak_v += 1
+                        if streak_v >= 2:
+                            # the same for the vertical channel: without a height reference (a land
+                            # vehicle) nothing else would ever bring it back to the fixes
+                            P = P * (cv / thr_v)
+                            ok_v[fi] = True
+                            reinit_v.append(fi)
+                    else:
+                        streak_v = 0
                 rows = np.nonzero([ok_h[fi], ok_h[fi], ok_h[fi] and ok_v[fi]])[0]
                 if len(rows) == 0:
                     continue
@@ -652,7 +736,7 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     if N == 1:
         C[0], r[0], v[0] = p.x0["C"], p.x0["r"], p.x0["v"]
     return {"x": State(C, r, v, z, aux), "fix_h_ok": ok_h, "fix_v_ok": ok_v, "fix_chi2_h": c2h, "fix_chi2_v": c2v,
-            "reinitialised_at": reinit}
+            "reinitialised_at": reinit, "vertical_reinitialised_at": reinit_v}
 
 # ----------------------------------------------------------------------------- the graph
 class Layout:
