@@ -76,6 +76,18 @@ def test_every_json_message_satisfies_its_declared_schema(files):
     assert {"/ins/state", "/depth"} <= set(cp)
 
 
+def test_an_ins_output_solution_satisfies_its_schemas(files, tmp_path):
+    """An INS-output solution (the platform log smoothed) adds /solution/ins_errors: every message
+    satisfies ins_fg.InsErrors."""
+    import ins_fg
+
+    _, _, platform = files
+    out = tmp_path / "sol_platform.mcap"
+    ins_fg.smooth(str(platform)).to_mcap(str(out))
+    cs, _ = _check_file(out)
+    assert {"/solution/nav", "/solution/ins_errors", "/solution/imu_errors", "/solution/fix"} <= set(cs)
+
+
 def test_location_fixes_satisfy_foxglove_published_schema(files):
     fox = json.loads(FOXGLOVE_LOCATION_FIX.read_text())
     assert fox["title"] == "foxglove.LocationFix"
