@@ -312,7 +312,8 @@ def check_ins_kind(log: VoyageLog) -> None:
     kind = ins.get("type", "strapdown")
     if kind != "strapdown":
         raise SmootherError(f"{log.path}: ins.type = {kind!r}: this smoother takes raw strapdown IMU increments; "
-                            f"a {kind} INS logs platform torquing increments (smoothing INS-output logs is a later issue)")
+                            f"a {kind} INS logs platform torquing increments: its log needs the INS-output path "
+                            f"(docs/ins_output_smoothing.md)")
     if ins.get("rotation", "none") != "none" and not log.json_topics.get("/imu/table"):
         raise SmootherError(f"{log.path}: ins.rotation = {ins['rotation']!r}: the log does not hold the rotation-table "
                             f"angles (/imu/table), so the IMU's increments cannot be put in hull axes")
