@@ -29,7 +29,6 @@ class Chain:
         out = []
         i = np.arange(lo, hi - 1)
         if len(i):
-            D = self.D
             W = np.diag(self.Wq)
             pred = np.einsum("nij,nj->ni", self.F[i], xn[i])
             if self.P:
@@ -43,7 +42,6 @@ class Chain:
                 keys = np.c_[keys, np.full(len(i), sv.STATIC)]
                 As.append(-(W[None] @ self.G[i]))
             out.append(("between", keys, As, b))
-            del D
         if lo == 0:
             out.append(("prior", np.array([[0]]), [np.diag(1 / self.sp0)[None]], (xn[0] / self.sp0)[None]))
         elif prior is not None:
@@ -125,8 +123,6 @@ def test_marginal_prior_carries_the_past(P):
             blocks.append((kind, keys, As, b))
     prior = sv.marginalise(pb, x0, 0, cut, None, blocks)
     # the static prior is already in the marginal: drop it from the window's blocks
-    class Rest(Chain):
-        pass
     pb.blocks_orig = pb.blocks
 
     def blocks_rest(x, lo, hi, pr):
