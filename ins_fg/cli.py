@@ -102,8 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--fixes-every", metavar="DUR", help="thin the fixes to one per DUR, e.g. 6h (bare number: hours)")
     m.add_argument("--config", metavar="smooth.toml", help="smoother settings ([smoother] section; see docs/smoother.md)")
     m.add_argument("--robust", choices=["cauchy", "huber", "none"], help="robust kernel on fixes, log and heading")
-    m.add_argument("--ins", metavar="TYPE", choices=["semi_analytic", "geometric", "analytic", "strapdown"],
-                   help="the INS type of a log without raw /imu (semi_analytic, geometric, analytic, strapdown); "
+    m.add_argument("--ins", metavar="TYPE", choices=["semi_analytic", "geometric", "analytic", "strapdown", "esg"],
+                   help="the INS type of a log without raw /imu (semi_analytic, geometric, analytic, strapdown, esg); "
                    "a simulated log says it itself (docs/ins_output_smoothing.md)")
     m.add_argument("--problem", choices=["auto", "raw-imu", "ins-output"],
                    help="raw IMU increments or the INS's own output (default: by what the log holds)")
