@@ -1042,7 +1042,9 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
 
     Returns
     -------
-    InsOutputSolution
+    Solution
+        With ``ins_errors`` (the arrays of ``/solution/ins_errors``, :data:`ins_fg.solution_io.INS_ERRORS_FIELDS`)
+        and ``fixes`` (``t_s``, ``used``) besides the usual fields.
     """
     wall0 = time.perf_counter() if wall0 is None else wall0
     opts = opts or InsOutputOptions()
@@ -1250,9 +1252,9 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
                "heading_error_deg": out["heading_error_rad"] / DEG, "heading_error_sigma_deg": sig(Hphi)[:, 2] / DEG,
                "gyro_drift_degph": gyro / DEG_PER_H, "gyro_drift_sigma_degph": gyro_sig / DEG_PER_H,
                "accel_bias_ug": acc / MICRO_G, "accel_bias_sigma_ug": acc_sig / MICRO_G}
-    sol = InsOutputSolution.build(Solution, pb.node_t, r_corr, v_corr, C_eb, pos_sig, vel_sig, rpy_sig,
-                                  gyro / DEG_PER_H, gyro_sig / DEG_PER_H, acc / MICRO_G, acc_sig / MICRO_G, cur, cur_sig,
-                                  summary, pb.log.start_ns, ins_err)
+    sol = Solution(pb.node_t, r_corr, v_corr, C_eb, pos_sig, vel_sig, rpy_sig, gyro / DEG_PER_H, gyro_sig / DEG_PER_H,
+                   acc / MICRO_G, acc_sig / MICRO_G, cur, cur_sig, None, None, summary, pb.log.start_ns)
+    sol.ins_errors = ins_err  # written as /solution/ins_errors by Solution.to_mcap
     summary["runtime_s"] = time.perf_counter() - wall0
     try:
         import resource
@@ -1276,16 +1278,6 @@ def _take(inp: em.TrajectoryInputs, idx: NDArray) -> em.TrajectoryInputs:
     kw = {f.name: getattr(inp, f.name)[idx] for f in dfields(inp)
           if isinstance(getattr(inp, f.name), np.ndarray) and len(getattr(inp, f.name)) == n}
     return replace(inp, **kw)
-
-
-class InsOutputSolution:
-    """Helpers to make a :class:`ins_fg.smoother.Solution` that also carries ``/solution/ins_errors``."""
-
-    @staticmethod
-    def build(Solution, t_s, r, v, C_eb, ps, vs, rs, g, gs, a, as_, cur, cur_s, summary, start_ns, ins_err):
-        sol = Solution(t_s, r, v, C_eb, ps, vs, rs, g, gs, a, as_, cur, cur_s, None, None, summary, start_ns)
-        sol.ins_errors = ins_err
-        return sol
 
 
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
