@@ -430,7 +430,8 @@ def validate(sc: Scenario) -> None:
         raise _err("ins.rate_hz", f"expected 1 to 2000 Hz, got {ins.rate_hz}")
     if abs(1e9 / ins.rate_hz - round(1e9 / ins.rate_hz)) > 1e-6 or abs(10.0 * ins.rate_hz - round(10.0 * ins.rate_hz)) > 1e-9:
         raise _err("ins.rate_hz", f"{ins.rate_hz} Hz: the sample interval must be a whole number of ns and divide 10 s")
-    if ins.nav_rate_hz <= 0 or ins.nav_rate_hz > ins.rate_hz or abs(ins.rate_hz / ins.nav_rate_hz - round(ins.rate_hz / ins.nav_rate_hz)) > 1e-9:
+    ratio = ins.rate_hz / ins.nav_rate_hz if ins.nav_rate_hz > 0 else math.inf
+    if not math.isfinite(ratio) or ins.nav_rate_hz > ins.rate_hz or abs(ratio - round(ratio)) > 1e-9:
         raise _err("ins.nav_rate_hz", f"expected a divisor of ins.rate_hz ({ins.rate_hz} Hz), got {ins.nav_rate_hz}")
     for key in ("rotation_period_s", "rotation_move_s", "height_tau_s"):
         if getattr(ins, key) <= 0:

@@ -87,3 +87,14 @@ def test_the_cli_says_it_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "'fixes.sigma_m': expected a number, got str 'ten'" in err
     assert p.read_bytes() == before and not (tmp_path / "v.mcap").exists()
+
+
+def test_a_vanishing_output_rate_is_a_scenario_error():
+    """Found by the fuzzer: ins.nav_rate_hz = 5e-324 overflowed the divisor check (OverflowError)."""
+    import pytest as _pytest
+
+    from ins_fg.errors import ScenarioError
+    from ins_fg.scenario import from_dict
+
+    with _pytest.raises(ScenarioError, match="ins.nav_rate_hz"):
+        from_dict({"ins": {"nav_rate_hz": 5e-324}, "voyage": {"duration_h": 1.0}})
