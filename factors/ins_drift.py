@@ -455,12 +455,7 @@ def transitions(model: DriftModel, inp: em.TrajectoryInputs, node_idx: ArrayLike
 
 def _slice_inputs(inp: em.TrajectoryInputs, lo: int, hi: int) -> em.TrajectoryInputs:
     """The samples lo .. hi - 1 of the error model's inputs."""
-    from dataclasses import fields, replace
-
-    n = len(inp.t_s)
-    kw = {f.name: getattr(inp, f.name)[lo:hi] for f in fields(inp)
-          if isinstance(getattr(inp, f.name), np.ndarray) and len(getattr(inp, f.name)) == n}
-    return replace(inp, **kw)
+    return em.take_inputs(inp, slice(lo, hi))
 
 
 def _transitions_chunk(model: DriftModel, lay: Layout, inp: em.TrajectoryInputs, idx: NDArray):

@@ -263,6 +263,16 @@ def nav_inputs(t_s: ArrayLike, r_e_m: ArrayLike, v_e_mps: ArrayLike, C_eb: Array
     return TrajectoryInputs(t, lat, h, C_nw, v_w, f_w, C_wg, C_wa, w_ie, damp, gains, C_ew, hull)
 
 
+def take_inputs(inp: TrajectoryInputs, idx) -> TrajectoryInputs:
+    """The samples ``idx`` (an index array or a slice) of the error model's inputs."""
+    from dataclasses import fields, replace
+
+    n = len(inp.t_s)
+    kw = {f.name: getattr(inp, f.name)[idx] for f in fields(inp)
+          if isinstance(getattr(inp, f.name), np.ndarray) and len(getattr(inp, f.name)) == n}
+    return replace(inp, **kw)
+
+
 def transport_matrix(inp: TrajectoryInputs) -> NDArray:
     """T (n, 3, 3) with ``omega_ew^w = T v^w``: the horizontal transport rate of a velocity in w.
 

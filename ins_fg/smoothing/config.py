@@ -119,14 +119,7 @@ class SmootherConfig:
     @classmethod
     def from_dict(cls, d: dict) -> SmootherConfig:
         """From a ``[smoother]`` table; unknown keys are refused by name."""
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            import difflib
-
-            hint = difflib.get_close_matches(bad[0], names, n=1)
-            raise SmootherError(f"unknown key smoother.{bad[0]}" + (f" (did you mean {hint[0]}?)" if hint else ""))
-        return cls(**d)
+        return from_table(cls, d, "smoother", SmootherError)
 
     @classmethod
     def load(cls, path: str) -> SmootherConfig:
@@ -139,3 +132,16 @@ class SmootherConfig:
         except tomllib.TOMLDecodeError as e:
             raise SmootherError(f"{path}: {e}") from None
         return cls.from_dict(d.get("smoother", d))
+
+
+def from_table(cls, d: dict, section: str, error: type[Exception]):
+    """A settings dataclass from a TOML table; an unknown key is refused by name, with the closest
+    known one as a hint (``error`` is raised; ``section`` prefixes the key in the message)."""
+    names = {f.name for f in fields(cls)}
+    bad = sorted(set(d) - names)
+    if bad:
+        import difflib
+
+        hint = difflib.get_close_matches(bad[0], names, n=1)
+        raise error(f"unknown key {section}.{bad[0]}" + (f" (did you mean {hint[0]}?)" if hint else ""))
+    return cls(**d)

@@ -47,6 +47,8 @@ from ..sensors.esg import COEF_NAMES, COEF_SCALE_SI, COEF_UNITS
 from ..units import DEG, HOUR
 from . import ins_output as io_
 from . import solver as sv
+from .config import from_table
+from .solution import euler_jacobian, finish_summary
 
 G0 = 9.80665
 DEG_PER_H = DEG / HOUR
@@ -135,14 +137,7 @@ class EsgOptions:
     @classmethod
     def from_dict(cls, d: dict) -> "EsgOptions":
         """From a ``[smoother.esg]`` table; unknown keys are refused by name."""
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            import difflib
-
-            hint = difflib.get_close_matches(bad[0], names, n=1)
-            raise EsgSmoothError(f"unknown key smoother.esg.{bad[0]}" + (f" (did you mean {hint[0]}?)" if hint else ""))
-        return cls(**d)
+        return from_table(cls, d, "smoother.esg", EsgSmoothError)
 
 
 def _fill(opts: EsgOptions, log: VoyageLog) -> tuple[EsgOptions, str]:
@@ -537,7 +532,7 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
     dtn = np.gradient(tn) if N > 1 else np.ones(N)
     # a bound, not a marginal: the velocity correction is the difference of neighbouring nodes' errors
     vel_sig = np.c_[np.sqrt(2.0) * dr_sig / np.maximum(dtn, 1e-9)[:, None], np.full(N, VERTICAL_VEL_SIGMA_MPS)]
-    Je = io_.euler_jacobian(C_nb)
+    Je = euler_jacobian(C_nb)
     rpy_sig = np.sqrt(np.maximum(np.einsum("nij,nj->ni", Je**2, eps_sig**2), 0.0)) / DEG
     # the computed frame's drift rate (inertial axes) from the coefficients
     Fd = ef.frame_drift_rates(lay, geo)
@@ -614,13 +609,7 @@ def make_solution(pb: EsgProblem, x, marg: sv.Marginals, used: NDArray, stats: d
                    acc / MICRO_G, acc_sig / MICRO_G, None, None, None, None, summary, pb.log.start_ns)
     sol.ins_errors = None
     sol.esg_errors = {"dr_ne_m": dr_ne, "dr_sigma_ne_m": dr_sig, "att_error_ned_rad": eps, "att_error_sigma_ned_rad": eps_sig}
-    summary["runtime_s"] = time.perf_counter() - wall0
-    try:
-        import resource
-
-        summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    except ImportError:  # pragma: no cover
-        summary["peak_rss_mb"] = None
+    finish_summary(summary, wall0)
     sol.fixes = {"t_s": fx["t_s"], "used": used}
     return sol
 

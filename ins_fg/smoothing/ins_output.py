@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import time
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from dataclasses import replace as dataclasses_replace
 from typing import Any
 
@@ -48,6 +48,7 @@ from ..io.mcap_log import VoyageLog
 from ..rotations import exp_so3
 from ..units import DEG, HOUR, MICRO_G
 from . import solver as sv
+from .config import from_table
 
 G0 = 9.80665
 DEG_PER_H = DEG / HOUR
@@ -165,15 +166,7 @@ class InsOutputOptions:
     @classmethod
     def from_dict(cls, d: dict) -> InsOutputOptions:
         """From a ``[smoother.ins_output]`` table; unknown keys are refused by name."""
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            import difflib
-
-            hint = difflib.get_close_matches(bad[0], names, n=1)
-            raise InsOutputError(f"unknown key smoother.ins_output.{bad[0]}" +
-                                 (f" (did you mean {hint[0]}?)" if hint else ""))
-        return cls(**d)
+        return from_table(cls, d, "smoother.ins_output", InsOutputError)
 
 
 # ----------------------------------------------------------------------------- the log
@@ -1092,25 +1085,10 @@ def _misfit(fit: dict) -> bool:
     return (not fit["ok"]) or (seg["n"] > 0 and seg["failed"] > 0.1 * seg["n"])
 
 
-def euler_jacobian(C_nb: NDArray) -> NDArray:
-    """d(roll, pitch, yaw) / d(phi_n) for C_nb -> exp(phi) C_nb, by central differences (n, 3, 3)."""
-    h = 1e-6
-    J = np.zeros((len(C_nb), 3, 3))
-    for a in range(3):
-        e = np.zeros(3)
-        e[a] = h
-        rp = frames.rpy_from_C_nb(exp_so3(e) @ C_nb)
-        rm = frames.rpy_from_C_nb(exp_so3(-e) @ C_nb)
-        dd = rp - rm
-        dd[:, 2] = (dd[:, 2] + np.pi) % (2 * np.pi) - np.pi
-        J[:, :, a] = dd / (2 * h)
-    return J
-
-
 def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, stats: dict, wall0: float):
     """The corrected trajectory (INS output minus the error), the INS errors and drifts with sigma,
     and the summary."""
-    from .solution import Solution
+    from .solution import Solution, euler_jacobian, finish_summary
 
     X, th = x
     lay = pb.lay
@@ -1255,31 +1233,15 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
     sol = Solution(pb.node_t, r_corr, v_corr, C_eb, pos_sig, vel_sig, rpy_sig, gyro / DEG_PER_H, gyro_sig / DEG_PER_H,
                    acc / MICRO_G, acc_sig / MICRO_G, cur, cur_sig, None, None, summary, pb.log.start_ns)
     sol.ins_errors = ins_err  # written as /solution/ins_errors by Solution.to_mcap
-    summary["runtime_s"] = time.perf_counter() - wall0
-    try:
-        import resource
-
-        summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    except ImportError:  # pragma: no cover
-        summary["peak_rss_mb"] = None
+    finish_summary(summary, wall0)
     sol.fixes = {"t_s": fx["t_s"], "used": used}
     return sol
 
 
 def _inputs_at(pb: InsOutputProblem, k: NDArray) -> em.TrajectoryInputs:
-    gi = np.searchsorted(pb.g_idx, pb.node_samp[k])
-    return _take(pb.inp, gi)
-
-
-def _take(inp: em.TrajectoryInputs, idx: NDArray) -> em.TrajectoryInputs:
-    from dataclasses import fields as dfields, replace
-
-    n = len(inp.t_s)
-    kw = {f.name: getattr(inp, f.name)[idx] for f in dfields(inp)
-          if isinstance(getattr(inp, f.name), np.ndarray) and len(getattr(inp, f.name)) == n}
-    return replace(inp, **kw)
+    return em.take_inputs(pb.inp, np.searchsorted(pb.g_idx, pb.node_samp[k]))
 
 
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
-           "scenario_of", "nav_arrays", "window_mean", "euler_jacobian", "C_nb_at", "C_eb_at",
+           "scenario_of", "nav_arrays", "window_mean", "C_nb_at", "C_eb_at",
            "log_ins_type", "NAV_TYPES"]
