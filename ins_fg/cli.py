@@ -112,6 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
     m.add_argument("--window", metavar="DUR", help="fixed-lag window length (bare number: hours)")
     m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no progress line (shown only when stderr is a terminal)")
 
     pr = sub.add_parser("predict", help="apply an ESG drift calibration forward on a leg without fixes",
                         description=PREDICT_HELP)
@@ -289,7 +290,12 @@ def _smooth(a: argparse.Namespace) -> int:
         over["lag_s"] = _dur(a.lag, "h", "--lag")
     if over:
         cfg = replace(cfg, **over)
-    sol = smooth(a.log, cfg)
+    progress = None
+    if not a.quiet and sys.stderr.isatty():
+        from .smoothing.progress import TtyProgress
+
+        progress = TtyProgress()
+    sol = smooth(a.log, cfg, progress=progress)
     sol.to_mcap(a.output)
     s = sol.summary
     meas = ", ".join(f"{t} {m['used']} used/{m['rejected']} rejected" for t, m in s["measurements"].items() if t != "/imu")

@@ -20,11 +20,18 @@ index:
 * a clock step (a gap in ``/imu`` of a whole number of seconds, as at a leap second): kept as a
   gap, counted, with a warning.
 * fixes with a non-finite position or covariance, a latitude or longitude out of range, or a
-  horizontal sigma of zero or below: rejected, counted.
+  horizontal sigma below :data:`MIN_FIX_SIGMA_M` (zero, negative, or a horizontal covariance that
+  is not positive definite): rejected, counted. No fix reaches a smoother with an infinite weight.
 * fixes out of time order: sorted. Exact duplicate fixes: one is kept. A burst of different fixes
   that share one timestamp: kept if they agree within their sigmas (two receivers), else all of
   them are rejected (a logger that stamped buffered fixes with one time).
-* fixes farther from their neighbours than any ship can sail (:data:`MAX_SPEED_MPS`): rejected.
+* fixes farther from their neighbours than any ship can sail in the time between them
+  (:data:`MAX_SPEED_MPS`): rejected. The test is pairwise and time-aware: a fix is gross when it
+  is out of reach of most of its :data:`NEIGHBOURS` neighbours each side, each pair allowed
+  ``MAX_SPEED_MPS * |dt| + GROSS_MARGIN_M`` plus five of their combined sigmas; so fixes hours
+  apart on a moving ship (150 km between them) pass, and a 1,000 km jump is caught however sparse
+  the fixes are (up to about 5 h apart). Smaller gross errors are left to the smoother's gate and
+  robust kernel, which see the INS between the fixes.
 
 The frozen check acts only on an IMU whose output varies from sample to sample (noise or motion:
 any real sensor); a noiseless simulated IMU on a calm sea is left alone.
@@ -56,14 +63,20 @@ liveliest channel, exceeds this many counts of the log's quantisation."""
 CLOCK_STEP_MIN_S = 1.0
 """A gap in ``/imu`` of a whole number of seconds, at least this long, is reported as a clock step."""
 MAX_SPEED_MPS = 50.0
-"""No ship moves faster than this (about 97 kn): a fix farther from its neighbours' median than
-this speed allows (plus :data:`GROSS_MARGIN_M` and five of its sigmas) is rejected."""
+"""No ship moves faster than this (about 97 kn): a fix that is farther from most of its
+neighbours than this speed allows over the time between them (plus :data:`GROSS_MARGIN_M` and
+five of their combined sigmas) is rejected."""
 GROSS_MARGIN_M = 1000.0
 """Slack of the neighbour test, m."""
+MIN_FIX_SIGMA_M = 1e-3
+"""A fix whose smallest horizontal sigma (the square root of the smaller eigenvalue of its
+horizontal covariance) is below this (1 mm: no positioning system is better) is rejected as a
+zero sigma: it would weigh (nearly) infinitely."""
 BURST_CHI = 3.0
 """Fixes that share a timestamp agree if their distance is within this many combined sigmas."""
 NEIGHBOURS = 2
-"""Fixes each side of a fix whose median it is tested against."""
+"""Fixes each side of a fix that it is tested against (the other side makes up the number at the
+ends of the record)."""
 
 COUNT_KEYS = ("imu_nonfinite", "imu_duplicates", "imu_frozen", "imu_saturated", "imu_clock_steps",
               "fix_nonfinite", "fix_out_of_range", "fix_zero_sigma", "fix_reordered", "fix_duplicates",
@@ -72,7 +85,7 @@ COUNT_KEYS = ("imu_nonfinite", "imu_duplicates", "imu_frozen", "imu_saturated", 
 
 
 def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
-              accel_range_mps2: float | None = None) -> tuple[VoyageLog, dict]:
+              accel_range_mps2: float | None = None, imu: bool = True) -> tuple[VoyageLog, dict]:
     """Check a voyage log's ``/imu`` and ``/fix`` for sensor and logger faults.
 
     Parameters
@@ -82,6 +95,9 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
     gyro_range_dps, accel_range_mps2 : float, optional
         The IMU's full-scale range per axis (deg/s, m/s^2), for the saturation check. Default:
         metadata :data:`RANGE_METADATA` of the log, if it has them; else no saturation check.
+    imu : bool
+        Check ``/imu`` (default). False for a smoothing path that does not use it (the INS-output
+        and ESG paths, whose ``/imu``, if any, holds a platform's torquing increments).
 
     Returns
     -------
@@ -115,7 +131,7 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
         if v is not None and not (np.isfinite(v) and v > 0):
             raise LogError(f"{log.path}: {key} = {v!r}: expected a positive number")
         ranges.append(v)
-    if log.imu_t_ns is not None and len(log.imu_t_ns):
+    if imu and log.imu_t_ns is not None and len(log.imu_t_ns):
         changes.update(_check_imu(log, counts, events, *ranges))
     if log.fixes is not None and len(log.fixes.get("t_s", ())):
         changes["fixes"] = _check_fixes(log, counts, events)
@@ -292,6 +308,12 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
             "latitude or longitude out of range")
         var_h = np.diagonal(cov[:, :2, :2], axis1=1, axis2=2)
         out(finite & ~(var_h > 0).all(axis=1), "fix_zero_sigma", "zero or negative horizontal sigma")
+        # the smaller eigenvalue of the (symmetrised) horizontal covariance
+        c2 = np.where(finite[:, None, None], cov[:, :2, :2], 0.0)
+        tr2, det2 = c2[:, 0, 0] + c2[:, 1, 1], c2[:, 0, 0] * c2[:, 1, 1] - 0.25 * (c2[:, 0, 1] + c2[:, 1, 0])**2
+        lam_min = 0.5 * tr2 - np.sqrt(np.maximum(0.25 * tr2**2 - det2, 0.0))
+        out(finite & ~(lam_min >= MIN_FIX_SIGMA_M**2), "fix_zero_sigma",
+            f"horizontal covariance not positive definite or a sigma below {MIN_FIX_SIGMA_M * 1000:g} mm")
 
     live = np.array(sorted(set(range(n)) - set(reject)), int)
     order = live[np.argsort(t[live], kind="stable")]
@@ -330,32 +352,44 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
                 continue
         kept.extend(uniq)
 
-    # gross errors: farther from the median of the neighbours than a ship can sail
+    # gross errors: out of reach of most of the neighbours at any ship's speed
     kept_a = np.array(kept, int)
-    m = len(kept_a)
-    if m >= 3:
-        gross = []
-        for p in range(m):
-            lo, hi = max(0, p - NEIGHBOURS), min(m, p + NEIGHBOURS + 1)
-            if hi - lo < 3:
-                lo, hi = max(0, min(lo, m - 3)), max(hi, min(m, 3))
-            win = kept_a[lo:hi]
-            med = np.median(r[win], axis=0)
-            i = int(kept_a[p])
-            span = float(np.max(np.abs(t[win] - t[i])))
-            d = float(np.linalg.norm(r[i] - med))
-            if d > MAX_SPEED_MPS * span + 5.0 * sig_h[i] + GROSS_MARGIN_M:
-                gross.append((i, d, span))
-        for i, d, span in gross:
-            reject[i] = (f"{d / 1000:.1f} km from the median of its neighbours within {span:.0f} s "
-                         f"(more than {MAX_SPEED_MPS:g} m/s allows)")
-            counts["fix_gross"] += 1
+    gross = _gross(t[kept_a], r[kept_a], sig_h[kept_a]) if len(kept_a) >= 3 else []
+    for p, n_far, n_nb, d_min, dt_of in gross:
+        i = int(kept_a[p])
+        reject[i] = (f"at least {d_min / 1000:.1f} km from {n_far} of its {n_nb} neighbours (that one {dt_of:.0f} s "
+                     f"away): farther than {MAX_SPEED_MPS:g} m/s allows")
+        counts["fix_gross"] += 1
+    if gross:
         kept_a = np.array([i for i in kept_a.tolist() if i not in reject], int)
 
     for i in sorted(reject):
         events.append({"topic": "/fix", "reason": reject[i], "index": i,
                        "t_s": float(t[i]) if np.isfinite(t[i]) else None})
     return {k: np.asarray(v)[kept_a] for k, v in fx.items()}
+
+
+def _gross(t: NDArray, r: NDArray, sig: NDArray) -> list[tuple[int, int, int, float, float]]:
+    """The fixes (in time order, times ``t`` s, ECEF ``r`` m, horizontal sigmas ``sig`` m) that
+    are out of reach of more than half of their neighbours: ``(position, n_out_of_reach,
+    n_neighbours, smallest such distance m, time to that neighbour s)`` for each."""
+    m = len(t)
+    n_nb = min(2 * NEIGHBOURS, m - 1)
+    p = np.arange(m)
+    # the neighbours of p: the n_nb + 1 consecutive fixes around it (shifted inwards at the ends),
+    # without p itself
+    win = np.clip(p - n_nb // 2, 0, m - 1 - n_nb)[:, None] + np.arange(n_nb + 1)[None, :]
+    nb = np.sort(np.where(win == p[:, None], -1, win), axis=1)[:, 1:]
+    d = np.linalg.norm(r[nb] - r[:, None, :], axis=2)
+    dt = np.abs(t[nb] - t[:, None])
+    reach = MAX_SPEED_MPS * dt + GROSS_MARGIN_M + 5.0 * np.hypot(sig[:, None], sig[nb])
+    far = d > reach
+    n_far = far.sum(axis=1)
+    out = []
+    for q in np.nonzero(2 * n_far > n_nb)[0].tolist():
+        j = int(np.argmin(np.where(far[q], d[q], np.inf)))
+        out.append((q, int(n_far[q]), n_nb, float(d[q, j]), float(dt[q, j])))
+    return out
 
 
 def _event_line(e: dict) -> str:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 
 from .io.mcap_log import VoyageLog
+from .log_checks import check_log
 from .smoothing import raw_imu
 from .smoothing.config import SmootherConfig, SmootherError
 from .smoothing.raw_imu import (ARW_FLOOR_DEG_RTH, VRW_FLOOR_UG_RTHZ, fill_imu_defaults, forward_filter, prepare,
@@ -24,14 +25,23 @@ from .smoothing.raw_imu import (ARW_FLOOR_DEG_RTH, VRW_FLOOR_UG_RTHZ, fill_imu_d
 from .smoothing.solution import Solution
 
 __all__ = ["ARW_FLOOR_DEG_RTH", "INPUT_TOPICS", "VRW_FLOOR_UG_RTHZ", "Solution", "SmootherConfig", "SmootherError",
-           "fill_imu_defaults", "forward_filter", "prepare", "smooth", "start_state"]
+           "add_log_checks", "ensure_status", "fill_imu_defaults", "forward_filter", "prepare", "smooth",
+           "start_state"]
 
 INPUT_TOPICS = ("/imu", "/imu/table", "/ins/nav", "/fix", "/log", "/heading", "/depth", "/ins/reset", "/ins/esg")
 """What the smoother reads from a voyage log (the truth is not decoded)."""
 
 
-def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Solution:
+def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=None) -> Solution:
     """Smooth a voyage log: raw strapdown IMU increments, or the INS's own output.
+
+    The log is checked first (:func:`ins_fg.log_checks.check_log`, docs/faults.md): NaN or Inf
+    ``/imu`` samples, a frozen or saturated IMU and duplicate samples are dropped (gaps the
+    smoother bridges); fixes with a zero sigma, out of range, in a burst of disagreeing fixes
+    with one timestamp, or out of reach of their neighbours at any ship's speed are rejected.
+    Every such rejection is in the summary (``rejected``, ``measurements``, ``log_checks``,
+    ``warnings``); ``/imu`` time going backwards is a :class:`~ins_fg.errors.LogError`. The
+    INS-output and ESG paths check ``/fix`` only (their ``/imu``, if any, is not used).
 
     Parameters
     ----------
@@ -43,6 +53,11 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
         :func:`ins_fg.smoothing.dispatch.pick_problem` from the log and ``config.problem`` /
         ``config.ins_type``.
     config : SmootherConfig, optional
+    progress : callable, optional
+        ``progress(stage, done, total)``, called as the smooth goes: ``stage`` a short text
+        ("read", "check", "preintegrate", "solve", "fixed-lag window", ..., and "done" at the end,
+        after an error too), ``done`` and ``total`` counts (the
+        fixed-lag windows; ``total`` an estimate) or None. The CLI draws it on a TTY.
 
     Returns
     -------
@@ -50,35 +65,95 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
         Node states with marginal sigmas, the estimated IMU errors, and ``summary``: node count,
         iterations, final cost, runtime and peak memory, the time split, ``measurements``
         (``{TOPIC: {"used", "rejected"}}``), ``rejected`` (``[{"topic", "t_s", "reason"}]``),
-        ``parameters`` (``{NAME: {"estimate", "sigma", "prior_sigma", "truth"}}``), warnings.
+        ``parameters`` (``{NAME: {"estimate", "sigma", "prior_sigma", "truth"}}``), warnings,
+        ``log_checks`` (the counts of :func:`~ins_fg.log_checks.check_log`), and always
+        ``converged`` (bool) and ``fit`` (with ``ok`` and ``status``, "good" or "poor").
 
     Raises
     ------
     SmootherError
         The log is not one this smoother takes (it says which path the log needs), or a setting
         is wrong.
+    LogError
+        The log is damaged beyond repair (``/imu`` time going backwards, two different samples
+        with one time, no usable sample), named by topic, time and sample index.
     """
     from .io.mcap_log import read_log
+    from .smoothing import progress as prog
 
     wall0 = time.perf_counter()
-    if not isinstance(log, VoyageLog):
-        log = read_log(log, topics=list(INPUT_TOPICS))
-    t_read = time.perf_counter() - wall0
-    cfg = config or SmootherConfig()
-    run = _pick_problem(log, cfg)
-    return run(log, cfg, wall0, t_read)
+    with prog.reporting(progress):
+        prog.report("read")
+        if not isinstance(log, VoyageLog):
+            log = read_log(log, topics=list(INPUT_TOPICS))
+        t_read = time.perf_counter() - wall0
+        cfg = config or SmootherConfig()
+        run, kind = _pick_problem(log, cfg)
+        prog.report("check")
+        log, checks = check_log(log, imu=kind == "raw_imu")
+        prog.report("solve")
+        sol = run(log, cfg, wall0, t_read)
+        add_log_checks(sol.summary, checks)
+        ensure_status(sol.summary)
+    return sol
+
+
+def add_log_checks(summary: dict, checks: dict) -> None:
+    """Put what :func:`~ins_fg.log_checks.check_log` rejected into a solution's summary (in place).
+
+    Each rejected fix and each run of dropped ``/imu`` samples becomes an entry of
+    ``summary["rejected"]`` (``topic``, ``t_s``, ``reason``, ``index`` in the log's arrays,
+    ``check: "log"``; an ``/imu`` run also ``n`` and ``t_end_s``), and is counted in
+    ``summary["measurements"][TOPIC]["rejected"]``; ``summary["log_checks"]`` holds the counts;
+    the check's warning lines are in ``summary["warnings"]`` (once)."""
+    rej = summary.setdefault("rejected", [])
+    meas = summary.setdefault("measurements", {})
+    n_of = {"/fix": 0, "/imu": 0}
+    for e in checks["events"]:
+        if e["reason"] == "clock step":
+            continue
+        r = {"topic": e["topic"], "t_s": e["t_s"], "reason": e["reason"], "index": e["index"], "check": "log"}
+        if e["topic"] == "/imu":
+            r.update(n=e["n"], t_end_s=e["t_end_s"])
+        rej.append(r)
+        n_of[e["topic"]] += e.get("n", 1)
+    for topic, n in n_of.items():
+        if n:
+            m = meas.setdefault(topic, {"used": 0, "rejected": 0})
+            m["rejected"] = m.get("rejected", 0) + n
+    rej.sort(key=lambda r: (r["t_s"] if r.get("t_s") is not None else float("inf"), r["topic"]))
+    summary["log_checks"] = dict(checks["counts"])
+    warn = summary.setdefault("warnings", [])
+    have = set(warn)
+    warn.extend(w for w in checks["warnings"] if w not in have)
+
+
+def ensure_status(summary: dict) -> None:
+    """Every solution states whether it converged and how it fits: ``summary["converged"]`` (bool)
+    and ``summary["fit"]`` with ``ok`` (bool) and ``status`` ("good" or "poor"). A path that did
+    not evaluate them is reported as not converged and a poor fit, with a warning (in place)."""
+    warn = summary.setdefault("warnings", [])
+    if not isinstance(summary.get("converged"), bool):
+        summary["converged"] = False
+        warn.append("the solver did not report convergence: treat the solution as not converged")
+    fit = summary.get("fit")
+    if not isinstance(fit, dict) or "ok" not in fit:
+        summary["fit"] = fit = dict(fit or {}, ok=False)
+        warn.append("the fit was not evaluated: treat it as poor")
+    fit["ok"] = bool(fit["ok"])
+    fit["status"] = "good" if fit["ok"] else "poor"
 
 
 def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
     """The smoothing problem this log needs, as a function ``(log, cfg, wall0, read_s) ->
-    Solution``, or an error that says which path the log needs
+    Solution`` and its kind ("raw_imu", "ins_output", "esg"), or an error that says which path the log needs
     (:func:`ins_fg.smoothing.dispatch.pick_problem`)."""
     from .smoothing.dispatch import pick_problem
 
     kind, ins_type = pick_problem(log, cfg.problem, cfg.ins_type)
     if kind == "raw_imu":
         raw_imu.check_ins_kind(log)  # a rotating IMU needs its table angles
-        return _smooth_raw_imu
+        return _smooth_raw_imu, kind
     if kind == "esg":
         def run_esg(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
             from .smoothing.esg import EsgOptions, smooth_esg
@@ -86,7 +161,7 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
             opts = EsgOptions.from_dict(cfg.esg) if cfg.esg else None
             return smooth_esg(log, cfg, opts, wall0, read_s)
 
-        return run_esg
+        return run_esg, kind
 
     def run(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
         from .smoothing.ins_output import InsOutputOptions, smooth_ins_output
@@ -96,7 +171,7 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
             over["ins_type"] = ins_type
         return smooth_ins_output(log, cfg, InsOutputOptions.from_dict(over), wall0, read_s)
 
-    return run
+    return run, kind
 
 
 def _smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:

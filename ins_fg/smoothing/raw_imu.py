@@ -38,7 +38,7 @@ from ..io.mcap_log import VoyageLog
 from ..modulation import table_track
 from ..rotations import exp_so3, log_so3, skew
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
-from . import aiding, solver
+from . import aiding, progress, solver
 from .config import SmootherConfig, SmootherError
 from .solution import TOPIC_OF, Solution, finish_summary, fit_status, make_solution
 
@@ -1181,9 +1181,11 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     Solution, see :func:`ins_fg.smoother.smooth`.
     """
     t_a = time.perf_counter()
+    progress.report("preintegrate")
     p = prepare(log, cfg)
     t_b = time.perf_counter()
     prob = RawImuProblem(p)
+    progress.report("initial guess")
     x, fix_gate, stats = start_state(p, cfg, prob.L)
     stats["read_s"] = read_s
     stats["preintegrate_s"] = t_b - t_a
@@ -1191,6 +1193,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     if cfg.method == "fixed-lag":
         return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
     # stage 1: least squares on the fixes that pass the forward filter's test
+    progress.report("solve")
     prob.fix_active = fix_gate
     x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats)
     # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
@@ -1199,6 +1202,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
         x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
     stats["fix_active"] = prob.fix_active
     t_c = time.perf_counter()
+    progress.report("marginals")
     cov = solver.marginals(prob, x).nodes
     stats["marginals_s"] = time.perf_counter() - t_c
     sol = make_solution(prob, x, cov, log, stats, noise_src)

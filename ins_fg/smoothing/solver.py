@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InsFgError
+from . import progress
 
 STATIC = -1
 """Key of the static variable in a block's ``keys``."""
@@ -636,7 +637,10 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
     lo = 0
     windows = 0
     max_nodes = 0
+    # an estimate of the window count, for the progress line: each window moves on by window - lag
+    n_est = 1 + max(0, int(np.ceil((t[-1] - t[0] - window_s) / max(window_s - lag_s, 1e-9))))
     while lo < N:
+        progress.report("fixed-lag window", windows + 1, max(n_est, windows + 1))
         hi = int(np.searchsorted(t, t[lo] + window_s, side="right"))
         hi = min(max(hi, lo + 2), N)
         if hi >= N - 1:

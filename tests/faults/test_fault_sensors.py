@@ -2,12 +2,13 @@
 
 Each case checks a clear error or a correct result (every node within Z_MAX of its own sigma),
 that every sample or fix is either kept or counted, and that the input log is left alone.
-``ins_fg.smooth`` does not call ``check_log`` yet: the end-to-end cases that need it call it first,
-as the smoother will.
+``ins_fg.smooth`` calls ``check_log`` first: the end-to-end cases smooth the damaged log itself and
+check that what was dropped is in the summary (``rejected``, ``measurements``, ``log_checks``).
 """
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ import ins_fg
 from ins_fg.errors import LogError
 from ins_fg.io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, VoyageLog
 from ins_fg.log_checks import COUNT_KEYS, check_log
-from ins_fg.smoother import SmootherConfig, SmootherError
+from ins_fg.smoother import SmootherConfig
 
 from faultlib import Z_MAX, fix_cols, normalised_error, same_as, sha256, snapshot, with_fixes, with_imu
 
@@ -58,9 +59,6 @@ def test_nonfinite_imu_bursts_are_dropped_as_gaps_and_reported_with_their_times(
     th[3000:3050, 1] = bad
     dv[6000, 2] = bad
     log = with_imu(voyage_log, dtheta_rad=th, dv_mps=dv)
-    # today's smoother refuses the raw log, naming the first bad sample and its time
-    with pytest.raises(SmootherError, match=r"/imu sample 3000 at t = 300\.100000 s is not finite"):
-        ins_fg.smooth(log, CFG)
     out, rep = checked(log)
     assert rep["counts"]["imu_nonfinite"] == 51
     ev = [e for e in rep["events"] if e["reason"].startswith("non-finite")]
@@ -68,8 +66,14 @@ def test_nonfinite_imu_bursts_are_dropped_as_gaps_and_reported_with_their_times(
     assert ev[0]["t_s"] == pytest.approx(300.1) and ev[0]["t_end_s"] == pytest.approx(305.0)
     assert any("samples 3000 to 3049 at t = 300.100000 to 305.000000 s" in w for w in rep["warnings"])
     assert np.isfinite(out.imu_dtheta_rad).all() and np.isfinite(out.imu_dv_mps).all()
-    sol = ins_fg.smooth(out, CFG)
-    assert sol.summary["measurements"]["/imu"]["gaps"] == 2
+    # the smoother checks the log itself: the bad samples are gaps, each run listed with its time
+    sol = ins_fg.smooth(log, CFG)
+    s = sol.summary
+    assert s["measurements"]["/imu"]["gaps"] == 2 and s["measurements"]["/imu"]["rejected"] == 51
+    assert s["log_checks"]["imu_nonfinite"] == 51
+    rej = [(r["t_s"], r["n"]) for r in s["rejected"] if r["topic"] == "/imu"]
+    assert rej == [(pytest.approx(300.1), 50), (pytest.approx(600.1), 1)]
+    assert set(rep["warnings"]) <= set(s["warnings"])
     assert normalised_error(sol, voyage_log) < Z_MAX
 
 
@@ -81,7 +85,9 @@ def test_a_frozen_imu_is_dropped_as_a_gap(voyage_log):
     assert rep["counts"]["imu_frozen"] == 50
     (ev,) = [e for e in rep["events"] if e["reason"].startswith("frozen")]
     assert (ev["index"], ev["n"]) == (3000, 50) and ev["t_s"] == pytest.approx(300.1)
-    assert normalised_error(ins_fg.smooth(out, CFG), voyage_log) < Z_MAX
+    sol = ins_fg.smooth(log, CFG)
+    assert sol.summary["log_checks"]["imu_frozen"] == 50 and sol.summary["measurements"]["/imu"]["rejected"] == 50
+    assert normalised_error(sol, voyage_log) < Z_MAX
 
 
 def test_a_frozen_imu_re_quantised_within_one_count_is_found():
@@ -136,6 +142,10 @@ def test_a_saturated_axis_at_its_full_scale_is_dropped_and_the_smoother_is_no_lo
     # the range may come from the log's metadata; without a range there is no saturation check
     meta = dataclasses.replace(log, metadata={**log.metadata, "ins_fg.imu": {"gyro_range_dps": str(range_dps)}})
     assert check_log(meta)[1]["counts"]["imu_saturated"] == rep["counts"]["imu_saturated"]
+    # the smoother reads the range from the metadata itself
+    sol = ins_fg.smooth(meta, CFG)
+    assert sol.summary["log_checks"]["imu_saturated"] == rep["counts"]["imu_saturated"]
+    assert normalised_error(sol, voyage_log) < Z_MAX
     assert check_log(log)[1]["counts"]["imu_saturated"] == 0
     with pytest.raises(LogError, match="gyro_range_dps"):
         check_log(log, gyro_range_dps=-1.0)
@@ -148,7 +158,8 @@ def test_imu_time_going_backwards_is_refused_naming_the_sample(voyage_log):
     with pytest.raises(LogError, match=r"/imu sample 4000 at t = 398\.600000 s goes back in time from sample 3999 "
                                        r"at t = 400\.000000 s"):
         check_log(log)
-    with pytest.raises(SmootherError, match=r"/imu sample 4000 .* goes backwards in time"):
+    # the smoother refuses it with the same message (a LogError: the CLI's one line, exit code 2)
+    with pytest.raises(LogError, match=r"/imu sample 4000 at t = 398\.600000 s goes back in time from sample 3999"):
         ins_fg.smooth(log, CFG)
 
 
@@ -203,10 +214,13 @@ def test_fixes_with_zero_sigma_are_rejected_and_counted(voyage_log):
     out, rep = checked(log)
     assert rep["counts"]["fix_zero_sigma"] == 2 and [e["index"] for e in rep["events"]] == [2, 5]
     assert (np.diagonal(out.fixes["cov_enu_m2"], axis1=1, axis2=2)[:, :2] > 0).all()
-    # today's smoother rejects them too, and lists them with their times
+    # the smoother's log check rejects them, and lists them with their times
     sol = ins_fg.smooth(log, CFG)
     rej = [r for r in sol.summary["rejected"] if r["topic"] == "/fix"]
-    assert [(r["t_s"], r["reason"]) for r in rej] == [(240.0, "zero or negative sigma"), (600.0, "zero or negative sigma")]
+    assert [(r["t_s"], r["reason"], r["check"]) for r in rej] == [(240.0, "zero or negative horizontal sigma", "log"),
+                                                                  (600.0, "zero or negative horizontal sigma", "log")]
+    m = sol.summary["measurements"]["/fix"]
+    assert m["rejected"] == 2 and m["used"] + m["rejected"] == len(log.fixes["t_s"])
     assert normalised_error(sol, voyage_log) < Z_MAX
 
 
@@ -217,12 +231,13 @@ def test_fixes_1000_km_off_are_rejected_and_counted(voyage_log, which):
     log = with_fixes(voyage_log, **fx)
     out, rep = checked(log)
     assert rep["counts"]["fix_gross"] == len(which) and [e["index"] for e in rep["events"]] == which
-    assert "km from the median of its neighbours" in rep["warnings"][0]
+    assert re.search(r"fix 3 at t = 360\.000 s rejected: at least 99\d\.\d km from [34] of its 4 neighbours \(that "
+                     r"one \d+ s away\): farther than 50 m/s allows", rep["warnings"][0])
     assert np.allclose(np.sort(out.fixes["lat_deg"]), np.sort(np.delete(voyage_log.fixes["lat_deg"], which)))
-    if which == [3]:  # today's smoother's robust stage rejects it and stays right
-        sol = ins_fg.smooth(log, CFG)
-        assert [r["t_s"] for r in sol.summary["rejected"] if r["topic"] == "/fix" and not r.get("vertical_only")] == [360.0]
-        assert normalised_error(sol, voyage_log) < Z_MAX
+    sol = ins_fg.smooth(log, CFG)
+    rej = [r for r in sol.summary["rejected"] if r["topic"] == "/fix" and not r.get("vertical_only")]
+    assert [(r["t_s"], r["check"]) for r in rej] == [(120.0 * i, "log") for i in which]
+    assert normalised_error(sol, voyage_log) < Z_MAX
 
 
 def test_fixes_out_of_range_or_not_finite_are_rejected(voyage_log):
@@ -240,7 +255,10 @@ def test_a_burst_of_fixes_sharing_one_timestamp_is_rejected_whole(voyage_log):
     out, rep = checked(log)
     assert rep["counts"]["fix_timestamp_burst"] == 3 and [e["index"] for e in rep["events"]] == [3, 4, 5]
     assert 360.0 not in out.fixes["t_s"].tolist()
-    assert normalised_error(ins_fg.smooth(out, CFG), voyage_log) < Z_MAX
+    sol = ins_fg.smooth(log, CFG)
+    assert sol.summary["log_checks"]["fix_timestamp_burst"] == 3
+    assert [r["t_s"] for r in sol.summary["rejected"] if r.get("check") == "log"] == [360.0] * 3
+    assert normalised_error(sol, voyage_log) < Z_MAX
 
 
 def test_fixes_sharing_a_timestamp_that_agree_are_kept_and_exact_copies_collapse(voyage_log):
