@@ -28,10 +28,11 @@ index:
 * fixes farther from their neighbours than any ship can sail in the time between them
   (:data:`MAX_SPEED_MPS`): rejected. The test is pairwise and time-aware: a fix is gross when it
   is out of reach of most of its :data:`NEIGHBOURS` neighbours each side, each pair allowed
-  ``MAX_SPEED_MPS * |dt| + GROSS_MARGIN_M`` plus five of their combined sigmas; so fixes hours
-  apart on a moving ship (150 km between them) pass, and a 1,000 km jump is caught however sparse
-  the fixes are (up to about 5 h apart). Smaller gross errors are left to the smoother's gate and
-  robust kernel, which see the INS between the fixes.
+  ``MAX_SPEED_MPS * |dt| + GROSS_MARGIN_M`` plus five of their combined sigmas. So fixes hours
+  apart on a moving ship (150 km between them) pass; a fix 1,000 km off is caught among fixes
+  minutes apart, but among fixes 4 h apart only errors beyond about 2,000 km are out of reach.
+  Smaller gross errors are left to the smoother's gate and robust kernel, which see the INS
+  between the fixes.
 
 The frozen check acts only on an IMU whose output varies from sample to sample (noise or motion:
 any real sensor); a noiseless simulated IMU on a calm sea is left alone.
