@@ -1081,6 +1081,8 @@ class RawImuProblem:
     n_nodes : int
     weights : Weights, the robust (IRLS) weights of the fixes, heading and log measurements.
     fix_active : (n_fixes,) bool, the fixes that take part (set per optimisation stage).
+    seams : dict, ``{k: State of nodes k, k + 1}``: after a fixed-lag smooth, the window
+        solution at each seam between windows (for :meth:`fit_status`); empty after a batch.
     """
 
     def __init__(self, p: Prepared, layout: Layout | None = None) -> None:
@@ -1091,6 +1093,7 @@ class RawImuProblem:
         self.n_nodes = len(p.node_t)
         self.weights = Weights(p)
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
+        self.seams: dict[int, State] = {}
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
@@ -1137,6 +1140,8 @@ class RawImuProblem:
              "heading": 1.0 - rejected.get("heading", np.zeros(len(p.headm["node"]) if p.headm else 0, bool)),
              "log": 1.0 - rejected.get("log", np.zeros(len(p.logm["node"]) if p.logm else 0, bool))}
         blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
+        if self.seams:
+            blocks = self._seams_at_window_solutions(blocks)
         counts = {}
         for kind, _, _, b in blocks:
             if kind == "fix":
@@ -1149,6 +1154,27 @@ class RawImuProblem:
         if p.heightm["topic"] == "/depth":
             topic_of = dict(TOPIC_OF, height="/depth")
         return fit_status(blocks, counts, topic_of)
+
+    def _seams_at_window_solutions(self, blocks: list) -> list:
+        """``blocks`` with the between rows of every fixed-lag seam (the interval ``k -> k + 1``
+        whose node ``k`` became final in one window and node ``k + 1`` in the next) evaluated at
+        the solution of the window that marginalised it (:attr:`seams`), where the two nodes were
+        solved together; the final chain holds node ``k`` of one window and ``k + 1`` of the next."""
+        w = self.weights
+        none = np.zeros(len(self.p.fixes["node"]), bool)
+        out = []
+        for kind, keys, A, b in blocks:
+            if kind == "between":
+                b = b.copy()
+                row = {int(k): j for j, k in enumerate(keys[:, 0])}
+                for k, xs in self.seams.items():
+                    if k in row:
+                        (blk,) = [bb for kd, _, _, bb in residual_blocks(
+                            self.p, self.L, xs, w.fix, w.head, w.log, none, k, k + 1, None, bhi=k + 1, xoff=k,
+                            with_prior=False) if kd == "between"]
+                        b[row[k]] = blk[0]
+            out.append((kind, keys, A, b))
+        return out
 
     def interval_blocks(self, x_local: State, k: int) -> list:
         """The rows of node interval ``k -> k + 1`` alone: its between factor and the
@@ -1229,8 +1255,16 @@ def _fixed_lag(prob: RawImuProblem, log: VoyageLog, x: State, fix_gate: NDArray,
                                      max_iterations=cfg.max_iterations, stats=stats)
         return xw
 
-    x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats)
+    seams: dict[int, State] = {}
+
+    def on_final(xw: State, lo: int, cut: int) -> None:
+        # the interval cut - 1 -> cut at this window's solution (the next one moves node cut only)
+        if cut < prob.n_nodes:
+            seams[cut - 1] = xw.sub(cut - 1, cut + 1)
+
+    x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats, on_final)
+    prob.seams = seams
     sol = make_solution(prob, x, marg.nodes, log, stats, noise_src)
-    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info}
+    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info, "seams_fit_at_window_solution": len(seams)}
     finish_summary(sol.summary, wall0)
     return sol

@@ -597,7 +597,7 @@ def without_node(blocks: list, k: int) -> list:
 
 
 def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: float, optimise,
-              stats: dict | None = None) -> tuple[Any, Marginals, dict]:
+              stats: dict | None = None, on_final=None) -> tuple[Any, Marginals, dict]:
     """Fixed-lag smoothing: the problem's factors in a sliding window of bounded size.
 
     The window holds the nodes of ``window_s``. After ``optimise`` has solved it, the nodes older
@@ -617,6 +617,11 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
         ``[lo, hi)`` (for example one or two :func:`gauss_newton` stages); it leaves the problem
         in the state its marginals are to be taken in (weights, active measurements).
     stats : dict, ``marginals_s`` (s) is added to.
+    on_final : callable ``(x, lo, cut)``, optional, called after each window ``[lo, hi)`` is
+        solved with the nodes ``[lo, cut)`` that become final in it (``cut = n_nodes`` for the
+        last window), before they are marginalised: ``x`` is the window's solution, in which the
+        between factor ``cut - 1 -> cut`` is still evaluated consistently (the next window moves
+        node ``cut`` but not ``cut - 1``). The raw-IMU problem keeps those seams for its fit status.
 
     Returns
     -------
@@ -653,12 +658,16 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
         windows += 1
         static = M.static
         if hi == N:
+            if on_final is not None:
+                on_final(x, lo, N)
             cov[lo:N] = M.nodes
             if cross is not None:
                 cross[lo:N] = M.cross
             break
         cut = int(np.searchsorted(t, t[lo] + window_s - lag_s, side="right"))
         cut = min(max(cut, lo + 1), hi - 1)
+        if on_final is not None:
+            on_final(x, lo, cut)
         cov[lo:cut] = M.nodes[: cut - lo]
         if cross is not None:
             cross[lo:cut] = M.cross[: cut - lo]
