@@ -373,24 +373,39 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
 def _gross(t: NDArray, r: NDArray, sig: NDArray) -> list[tuple[int, int, int, float, float]]:
     """The fixes (in time order, times ``t`` s, ECEF ``r`` m, horizontal sigmas ``sig`` m) that
     are out of reach of more than half of their neighbours: ``(position, n_out_of_reach,
-    n_neighbours, smallest such distance m, time to that neighbour s)`` for each."""
-    m = len(t)
-    n_nb = min(2 * NEIGHBOURS, m - 1)
-    p = np.arange(m)
-    # the neighbours of p: the n_nb + 1 consecutive fixes around it (shifted inwards at the ends),
-    # without p itself
-    win = np.clip(p - n_nb // 2, 0, m - 1 - n_nb)[:, None] + np.arange(n_nb + 1)[None, :]
-    nb = np.sort(np.where(win == p[:, None], -1, win), axis=1)[:, 1:]
-    d = np.linalg.norm(r[nb] - r[:, None, :], axis=2)
-    dt = np.abs(t[nb] - t[:, None])
-    reach = MAX_SPEED_MPS * dt + GROSS_MARGIN_M + 5.0 * np.hypot(sig[:, None], sig[nb])
-    far = d > reach
-    n_far = far.sum(axis=1)
+    n_neighbours, smallest such distance m, time to that neighbour s)`` for each.
+
+    A cluster of outliers can outvote a good fix among them, so the verdicts are reached in
+    rounds: in each, only a flagged fix that is worse (more neighbours out of reach, then more
+    excess distance) than every flagged fix among its neighbours is rejected; the test is then
+    repeated on the fixes left."""
+    alive = np.arange(len(t))
     out = []
-    for q in np.nonzero(2 * n_far > n_nb)[0].tolist():
-        j = int(np.argmin(np.where(far[q], d[q], np.inf)))
-        out.append((q, int(n_far[q]), n_nb, float(d[q, j]), float(dt[q, j])))
-    return out
+    while len(alive) >= 3:
+        ta, ra, sa = t[alive], r[alive], sig[alive]
+        m = len(alive)
+        n_nb = min(2 * NEIGHBOURS, m - 1)
+        p = np.arange(m)
+        # the neighbours of p: the n_nb + 1 consecutive fixes around it (shifted inwards at the
+        # ends), without p itself
+        win = np.clip(p - n_nb // 2, 0, m - 1 - n_nb)[:, None] + np.arange(n_nb + 1)[None, :]
+        nb = np.sort(np.where(win == p[:, None], -1, win), axis=1)[:, 1:]
+        d = np.linalg.norm(ra[nb] - ra[:, None, :], axis=2)
+        dt = np.abs(ta[nb] - ta[:, None])
+        reach = MAX_SPEED_MPS * dt + GROSS_MARGIN_M + 5.0 * np.hypot(sa[:, None], sa[nb])
+        far = d > reach
+        n_far = far.sum(axis=1)
+        flagged = 2 * n_far > n_nb
+        if not flagged.any():
+            break
+        score = n_far + np.sum(np.maximum(d - reach, 0.0), axis=1) / (1.0 + np.sum(np.maximum(d - reach, 0.0), axis=1))
+        nb_score = np.where(flagged[nb], score[nb], -np.inf)
+        worst = flagged & (score >= nb_score.max(axis=1))
+        for q in np.nonzero(worst)[0].tolist():
+            j = int(np.argmin(np.where(far[q], d[q], np.inf)))
+            out.append((int(alive[q]), int(n_far[q]), n_nb, float(d[q, j]), float(dt[q, j])))
+        alive = alive[~worst]
+    return sorted(out)
 
 
 def _event_line(e: dict) -> str:

@@ -87,6 +87,12 @@ def test_dense_fixes_a_gross_one_is_rejected_and_the_speed_bound_holds():
     out, rep = check_log(_log(t, la, lo, 10.0))
     assert sorted(e["index"] for e in rep["events"]) == [100, 150, 151, 200]
     assert rep["counts"]["fix_gross"] == 4 and len(out.fixes["t_s"]) == len(t) - 4
+    # a cluster: three outliers among five fixes outvote the good one between them, but not in rounds
+    la, lo = _move(lat, lon, 250, 2600.0, 30.0)
+    la, lo = _move(la, lo, 251, 4500.0, 150.0)
+    la, lo = _move(la, lo, 254, 2400.0, 270.0)
+    rep = check_log(_log(t, la, lo, 10.0))[1]
+    assert sorted(e["index"] for e in rep["events"]) == [250, 251, 254]
 
 
 def test_an_outlier_at_either_end_and_with_few_fixes():
