@@ -301,8 +301,8 @@ def _smooth(a: argparse.Namespace) -> int:
     meas = ", ".join(f"{t} {m['used']} used/{m['rejected']} rejected" for t, m in s["measurements"].items() if t != "/imu")
     fit = s.get("fit", {})
     print(f"wrote {a.output}: {s['nodes']} nodes ({s['method']}), {s['iterations']} iterations, "
-          f"{'converged' if s.get('converged') else 'NOT converged'}, {s['runtime_s']:.1f} s; {meas}; fit "
-          f"{'ok' if fit.get('ok') else 'POOR'} (chi2/dof {fit.get('cost_per_dof', float('nan')):.2f})")
+          f"{'converged' if s['converged'] else 'NOT converged'}, {s['runtime_s']:.1f} s; {meas}; fit "
+          f"{'ok' if fit['ok'] else 'POOR'} ({fit['status']}, chi2/dof {fit.get('cost_per_dof', float('nan')):.2f})")
     for w in s["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if a.summary:
@@ -321,7 +321,8 @@ def _predict(a: argparse.Namespace) -> int:
     pr = s["prediction"]
     print(f"wrote {a.output}: {s['nodes']} nodes from {pr['start_s'] / 3600:.2f} h "
           f"({'the calibration end' if pr['from_calibration_end'] else 'the log start'}), final position sigma "
-          f"{math.hypot(*sol.pos_sigma_ned_m[-1, :2]):.0f} m, {s['runtime_s']:.1f} s")
+          f"{math.hypot(*sol.pos_sigma_ned_m[-1, :2]):.0f} m, {s['runtime_s']:.1f} s; "
+          f"{'converged' if s['converged'] else 'NOT converged'}, fit {s['fit']['status']}")
     for w in s["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if a.summary:

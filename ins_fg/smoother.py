@@ -22,7 +22,7 @@ from .smoothing import raw_imu
 from .smoothing.config import SmootherConfig, SmootherError
 from .smoothing.raw_imu import (ARW_FLOOR_DEG_RTH, VRW_FLOOR_UG_RTHZ, fill_imu_defaults, forward_filter, prepare,
                                 start_state)
-from .smoothing.solution import Solution
+from .smoothing.solution import Solution, ensure_status
 
 __all__ = ["ARW_FLOOR_DEG_RTH", "INPUT_TOPICS", "VRW_FLOOR_UG_RTHZ", "Solution", "SmootherConfig", "SmootherError",
            "add_log_checks", "ensure_status", "fill_imu_defaults", "forward_filter", "prepare", "smooth",
@@ -91,7 +91,8 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
         run, kind = _pick_problem(log, cfg)
         prog.report("check")
         log, checks = check_log(log, imu=kind == "raw_imu")
-        prog.report("solve")
+        if kind != "raw_imu":  # the raw-IMU problem reports its own stages
+            prog.report("solve")
         sol = run(log, cfg, wall0, t_read)
         add_log_checks(sol.summary, checks)
         ensure_status(sol.summary)
@@ -126,22 +127,6 @@ def add_log_checks(summary: dict, checks: dict) -> None:
     warn = summary.setdefault("warnings", [])
     have = set(warn)
     warn.extend(w for w in checks["warnings"] if w not in have)
-
-
-def ensure_status(summary: dict) -> None:
-    """Every solution states whether it converged and how it fits: ``summary["converged"]`` (bool)
-    and ``summary["fit"]`` with ``ok`` (bool) and ``status`` ("good" or "poor"). A path that did
-    not evaluate them is reported as not converged and a poor fit, with a warning (in place)."""
-    warn = summary.setdefault("warnings", [])
-    if not isinstance(summary.get("converged"), bool):
-        summary["converged"] = False
-        warn.append("the solver did not report convergence: treat the solution as not converged")
-    fit = summary.get("fit")
-    if not isinstance(fit, dict) or "ok" not in fit:
-        summary["fit"] = fit = dict(fit or {}, ok=False)
-        warn.append("the fit was not evaluated: treat it as poor")
-    fit["ok"] = bool(fit["ok"])
-    fit["status"] = "good" if fit["ok"] else "poor"
 
 
 def _pick_problem(log: VoyageLog, cfg: SmootherConfig):

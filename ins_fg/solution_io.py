@@ -11,7 +11,9 @@
   Foxglove's map panel.
 * ``/solution/ins_errors`` (INS-output solutions): ``ins_fg.InsErrors``, the INS's position,
   velocity and platform errors and its drifts with sigma (:data:`INS_ERRORS_FIELDS`).
-* metadata ``ins_fg.solution``: the summary as JSON.
+* metadata ``ins_fg.solution``: ``summary_json`` (the summary as JSON) and, to be read without
+  parsing it, ``converged`` ("true" or "false"), ``fit_ok`` ("true" or "false") and
+  ``fit_status`` ("good", "poor" or "untested").
 """
 from __future__ import annotations
 
@@ -24,6 +26,9 @@ from .io.mcap_log import LogWriter
 
 def write_solution(sol, path) -> None:
     """Write a :class:`ins_fg.smoother.Solution` to ``path`` atomically."""
+    from .smoothing.solution import ensure_status
+
+    ensure_status(sol.summary)
     t_ns = np.round(sol.t_s * 1e9).astype(np.int64)
     lat, lon, h, v_n, rpy = sol.geodetic()
     with LogWriter(path, sol.start_ns) as w:
@@ -37,8 +42,9 @@ def write_solution(sol, path) -> None:
                  "accel_bias_ug": sol.accel_bias_ug[i].tolist(), "accel_bias_sigma_ug": sol.accel_bias_sigma_ug[i].tolist()}
             if sol.current_ned_mps is not None:
                 r.update({"current_ned_mps": sol.current_ned_mps[i].tolist(),
-                          "current_sigma_ned_mps": sol.current_sigma_ned_mps[i].tolist(),
-                          "log_scale_ppm": float(sol.log_scale_ppm[i]), "log_scale_sigma_ppm": float(sol.log_scale_sigma_ppm[i])})
+                          "current_sigma_ned_mps": sol.current_sigma_ned_mps[i].tolist()})
+            if sol.log_scale_ppm is not None:  # an INS-output solution may estimate a current without it
+                r.update({"log_scale_ppm": float(sol.log_scale_ppm[i]), "log_scale_sigma_ppm": float(sol.log_scale_sigma_ppm[i])})
             recs.append(r)
         w.write_json("/solution/imu_errors", "ins_fg.ImuErrors", t_ns, recs)
         s = sol.pos_sigma_ned_m
@@ -47,7 +53,10 @@ def write_solution(sol, path) -> None:
         w.write_fixes("/solution/fix", t_ns, lat, lon, h, cov, "solution")
         if getattr(sol, "ins_errors", None) is not None:
             w.write_json("/solution/ins_errors", "ins_fg.InsErrors", t_ns, ins_error_records(sol))
-        w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js)})
+        fit = sol.summary["fit"]
+        w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js),
+                                           "converged": str(sol.summary["converged"]).lower(),
+                                           "fit_ok": str(fit["ok"]).lower(), "fit_status": fit["status"]})
 
 
 INS_ERRORS_FIELDS = ("dr_ned_m", "dr_sigma_ned_m", "dv_ned_mps", "dv_sigma_ned_mps", "phi_ned_arcsec",

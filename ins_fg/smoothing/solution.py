@@ -167,7 +167,29 @@ def parameter_warnings(params: dict) -> list[str]:
     return out
 
 
+def ensure_status(summary: dict) -> None:
+    """Every solution states whether it converged and how it fits (in place):
+    ``summary["converged"]`` (bool) and ``summary["fit"]`` with ``ok`` (bool) and ``status``:
+    "good" (the fit test passed), "poor" (it failed), or "untested" (no measurement to test
+    against, e.g. an ESG prediction without fixes). A path that evaluated neither is reported as
+    not converged and a poor fit, with a warning."""
+    warn = summary.setdefault("warnings", [])
+    if not isinstance(summary.get("converged"), (bool, np.bool_)):
+        summary["converged"] = False
+        warn.append("the solver did not report convergence: treat the solution as not converged")
+    summary["converged"] = bool(summary["converged"])
+    fit = summary.get("fit")
+    if not isinstance(fit, dict) or "ok" not in fit:
+        summary["fit"] = fit = dict(fit or {}, ok=False)
+        warn.append("the fit was not evaluated: treat it as poor")
+    fit["ok"] = bool(fit["ok"])
+    fit["status"] = "poor" if not fit["ok"] else "untested" if fit.get("dof", 1) == 0 else "good"
+
+
 def finish_summary(summary: dict, wall0: float) -> None:
+    """Runtime and peak memory into a summary, and its convergence and fit status
+    (:func:`ensure_status`); every smoothing path calls it last."""
+    ensure_status(summary)
     summary["runtime_s"] = time.perf_counter() - wall0
     try:
         import resource

@@ -642,14 +642,15 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
     lo = 0
     windows = 0
     max_nodes = 0
-    # an estimate of the window count, for the progress line: each window moves on by window - lag
-    n_est = 1 + max(0, int(np.ceil((t[-1] - t[0] - window_s) / max(window_s - lag_s, 1e-9))))
+    # an estimate of the window count, for the progress line: each window moves on by about
+    # window - lag, and the last one reaches to within a node of the end
+    n_est = 1 + max(0, int(np.ceil((t[max(N - 2, 0)] - t[0] - window_s) / max(window_s - lag_s, 1e-9))))
     while lo < N:
-        progress.report("fixed-lag window", windows + 1, max(n_est, windows + 1))
         hi = int(np.searchsorted(t, t[lo] + window_s, side="right"))
         hi = min(max(hi, lo + 2), N)
         if hi >= N - 1:
             hi = N
+        progress.report("fixed-lag window", windows + 1, windows + 1 if hi == N else max(n_est, windows + 2))
         max_nodes = max(max_nodes, hi - lo)
         x = optimise(x, lo, hi, prior)
         t_c = time.perf_counter()
