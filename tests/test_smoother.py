@@ -10,10 +10,12 @@ import json
 
 import numpy as np
 import pytest
+
 from helpers import node_errors, scenario
 
 from ins_fg import frames
 from ins_fg.cli import main
+from ins_fg.errors import LogError
 from ins_fg.evaluate import evaluate_log
 from ins_fg.io.mcap_log import read_log
 from ins_fg.simulate import simulate
@@ -113,18 +115,22 @@ def test_outliers_and_bad_sigmas_are_rejected_and_listed(nav6):
 
 
 def test_bad_imu_samples_are_named(nav6):
+    """A non-finite sample is dropped by the log check (a gap) and listed with its time; two
+    different samples for one time and time going backwards are refused, naming the sample."""
     _, log, _ = nav6
     bad = copy.deepcopy(log)
     bad.imu_dv_mps[1234, 1] = np.nan
-    with pytest.raises(SmootherError, match="sample 1234 .* not finite"):
-        smooth(bad)
+    s = smooth(bad).summary
+    (r,) = [r for r in s["rejected"] if r["topic"] == "/imu"]
+    assert (r["index"], r["n"], r["t_s"]) == (1234, 1, pytest.approx(bad.imu_t_ns[1234] / 1e9))
+    assert s["measurements"]["/imu"]["rejected"] == 1 and s["measurements"]["/imu"]["gaps"] == 1
     bad = copy.deepcopy(log)
     bad.imu_t_ns[500] = bad.imu_t_ns[499]
-    with pytest.raises(SmootherError, match="sample 500 .* repeats"):
+    with pytest.raises(LogError, match="sample 500 .* has the time of sample 499 but other increments"):
         smooth(bad)
     bad = copy.deepcopy(log)
     bad.imu_t_ns[600] = bad.imu_t_ns[598] - 1
-    with pytest.raises(SmootherError, match="backwards"):
+    with pytest.raises(LogError, match="sample 600 .* goes back in time from sample 599"):
         smooth(bad)
 
 

@@ -91,8 +91,15 @@ def test_without_a_kernel_a_refused_fix_is_reported_not_used(tactical):
     bad = copy.deepcopy(log)
     i = len(bad.fixes["t_s"]) // 2
     bad.fixes["lat_deg"] = bad.fixes["lat_deg"].copy()
-    bad.fixes["lat_deg"][i] += 0.5  # 55 km
+    bad.fixes["lat_deg"][i] += 0.5  # 55 km: out of reach of its neighbours 10 s away, refused by the log check
+    s = smooth(bad, SmootherConfig(robust="none")).summary
+    assert s["log_checks"]["fix_gross"] == 1 and s["measurements"]["/fix"]["rejected"] == 1
+    (r,) = [r for r in s["rejected"] if r["topic"] == "/fix"]
+    assert r["check"] == "log" and r["t_s"] == pytest.approx(bad.fixes["t_s"][i])
+    # 1.33 km: within the log check's reach (50 m/s x 10 s + 1 km + 5 sigmas), for the smoother's test
+    bad.fixes["lat_deg"][i] = log.fixes["lat_deg"][i] + 0.012
     sol = smooth(bad, SmootherConfig(robust="none"))
+    assert sol.summary["log_checks"]["fix_gross"] == 0
     m = sol.summary["measurements"]["/fix"]
     assert m["rejected"] == 1 and m["used"] == len(bad.fixes["t_s"]) - 1
     rej = [r for r in sol.summary["rejected"] if r["topic"] == "/fix"]
