@@ -19,7 +19,7 @@ from ins_fg.errors import LogError
 from ins_fg.evaluate import evaluate_log
 from ins_fg.io.mcap_log import read_log
 from ins_fg.simulate import simulate
-from ins_fg.smoother import SmootherConfig, SmootherError, smooth
+from ins_fg.smoother import SmootherConfig, smooth
 
 SEA = {"roll_amp_deg": 5.0, "pitch_amp_deg": 2.0, "yaw_amp_deg": 1.0, "heave_amp_m": 1.0}
 ROUTE = [[45.0, -30.0], [45.5, -22.0]]
