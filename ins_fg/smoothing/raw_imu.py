@@ -1265,6 +1265,7 @@ def _fixed_lag(prob: RawImuProblem, log: VoyageLog, x: State, fix_gate: NDArray,
     x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats, on_final)
     prob.seams = seams
     sol = make_solution(prob, x, marg.nodes, log, stats, noise_src)
-    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info, "seams_fit_at_window_solution": len(seams)}
+    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info,
+                                "seams_fit_at_window_solution": len(seams)}
     finish_summary(sol.summary, wall0)
     return sol
