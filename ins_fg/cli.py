@@ -292,7 +292,7 @@ def _smooth(a: argparse.Namespace) -> int:
         cfg = replace(cfg, **over)
     progress = None
     if not a.quiet and sys.stderr.isatty():
-        from .smoothing.progress import TtyProgress
+        from .progress import TtyProgress
 
         progress = TtyProgress()
     sol = smooth(a.log, cfg, progress=progress)

@@ -79,7 +79,7 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
         with one time, no usable sample), named by topic, time and sample index.
     """
     from .io.mcap_log import read_log
-    from .smoothing import progress as prog
+    from . import progress as prog
 
     wall0 = time.perf_counter()
     with prog.reporting(progress):

@@ -25,10 +25,9 @@ from .io.mcap_log import LogWriter
 
 
 def write_solution(sol, path) -> None:
-    """Write a :class:`ins_fg.smoother.Solution` to ``path`` atomically."""
-    from .smoothing.solution import ensure_status
-
-    ensure_status(sol.summary)
+    """Write a :class:`ins_fg.smoother.Solution` to ``path`` atomically (its summary's status is
+    set by :meth:`~ins_fg.smoother.Solution.to_mcap`; one without it is written as not converged
+    and a poor fit)."""
     t_ns = np.round(sol.t_s * 1e9).astype(np.int64)
     lat, lon, h, v_n, rpy = sol.geodetic()
     with LogWriter(path, sol.start_ns) as w:
@@ -53,10 +52,12 @@ def write_solution(sol, path) -> None:
         w.write_fixes("/solution/fix", t_ns, lat, lon, h, cov, "solution")
         if getattr(sol, "ins_errors", None) is not None:
             w.write_json("/solution/ins_errors", "ins_fg.InsErrors", t_ns, ins_error_records(sol))
-        fit = sol.summary["fit"]
+        fit = sol.summary.get("fit") or {}
+        ok = bool(fit.get("ok", False))
         w.add_metadata("ins_fg.solution", {"summary_json": json.dumps(sol.summary, default=_js),
-                                           "converged": str(sol.summary["converged"]).lower(),
-                                           "fit_ok": str(fit["ok"]).lower(), "fit_status": fit["status"]})
+                                           "converged": str(bool(sol.summary.get("converged", False))).lower(),
+                                           "fit_ok": str(ok).lower(),
+                                           "fit_status": str(fit.get("status", "good" if ok else "poor"))})
 
 
 INS_ERRORS_FIELDS = ("dr_ned_m", "dr_sigma_ned_m", "dv_ned_mps", "dv_sigma_ned_mps", "phi_ned_arcsec",

@@ -20,7 +20,7 @@ from ins_fg.scenario import load, with_overrides
 from ins_fg.simulate import simulate
 from ins_fg.smoother import SmootherConfig
 from ins_fg.smoothing.esg import predict
-from ins_fg.smoothing.progress import TtyProgress, report, reporting
+from ins_fg.progress import TtyProgress, report, reporting
 from ins_fg.smoothing.solution import ensure_status
 
 FL = SmootherConfig(node_interval_s=60.0, method="fixed-lag", window_s=300.0, lag_s=120.0)

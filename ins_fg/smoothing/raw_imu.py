@@ -30,7 +30,7 @@ from factors import earth_imu as fimu
 from factors import measurements as fmeas
 from factors import robust as frobust
 
-from .. import frames
+from .. import frames, progress
 from ..alignment import gyrocompass
 from ..earth import OMEGA_IE_RADPS
 from ..ins import strapdown
@@ -38,7 +38,7 @@ from ..io.mcap_log import VoyageLog
 from ..modulation import table_track
 from ..rotations import exp_so3, log_so3, skew
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
-from . import aiding, progress, solver
+from . import aiding, solver
 from .config import SmootherConfig, SmootherError
 from .solution import TOPIC_OF, Solution, finish_summary, fit_status, make_solution
 

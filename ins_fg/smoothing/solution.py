@@ -86,9 +86,11 @@ class Solution:
         return lat / DEG, lon / DEG, h, v_n, rpy
 
     def to_mcap(self, path: str) -> None:
-        """Write ``/solution/nav``, ``/solution/imu_errors``, ``/solution/fix`` (atomically)."""
+        """Write ``/solution/nav``, ``/solution/imu_errors``, ``/solution/fix`` (atomically), with
+        the summary and its convergence and fit status (:func:`ensure_status`) as metadata."""
         from ..solution_io import write_solution
 
+        ensure_status(self.summary)
         write_solution(self, path)
 
 

@@ -40,8 +40,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import progress
 from ..errors import InsFgError
-from . import progress
 
 STATIC = -1
 """Key of the static variable in a block's ``keys``."""

@@ -2,7 +2,8 @@
 
 :func:`ins_fg.smoother.smooth` installs the caller's callback for the length of one run
 (:func:`reporting`); the stages call :func:`report`, which does nothing when no callback is
-installed. A context variable carries it, so the problems and the solver take no extra argument.
+installed. A context variable carries it, so the problems and the solver take no extra argument
+(this module imports nothing of the project: any layer may report).
 :class:`TtyProgress` is the CLI's callback: one line on stderr, rewritten with a carriage return.
 """
 from __future__ import annotations
