@@ -14,9 +14,11 @@ pitfalls (DOMAIN.md section 7, and one more found here):
    rolling turns it 0.1 rad within a 10 s node interval the difference, about
    ``|log dR| |Omega dt| / 2 = 4e-5 rad`` per factor, is larger than a navigation-grade tilt.
 
-So this module keeps GTSAM's preintegration (``gtsam.PreintegratedImuMeasurements``, which
-integrates the samples, propagates the noise covariance and gives the bias Jacobians) and
-computes the factor's residual itself, exactly, in an inertial frame: the ECEF frame frozen at
+So this module keeps GTSAM's preintegration (``gtsam.PreintegratedImuMeasurementsManifold``:
+the increments, the first-order noise covariance and the bias Jacobians), computed by a numba
+kernel that performs the same sums (:func:`preintegrate_span`, equal to GTSAM's to rounding,
+``tests/test_preintegration_kernel.py``; ``method="gtsam"`` runs GTSAM itself), and computes
+the factor's residual itself, exactly, in an inertial frame: the ECEF frame frozen at
 the start time ``t_i`` of each factor. With ``E = R_z(Omega tau)`` (the Earth's rotation over
 ``tau = t_j - t_i``, taking ECEF coordinates at ``t_j`` to those at ``t_i``):
 
@@ -124,6 +126,181 @@ def supersample(dth_rad: NDArray, dv_mps: NDArray, seg_start: NDArray, seg_end: 
                                np.asarray(seg_start, np.int64), np.asarray(seg_end, np.int64))
 
 
+@numba.njit(cache=True)
+def _preintegrate_kernel(acc, omg, dt, bounds, bias_hat, var_a, var_g, var_i):
+    """Preintegrate factors ``k`` over super-samples ``[bounds[k], bounds[k + 1])`` exactly as
+    GTSAM's ``PreintegratedImuMeasurementsManifold`` does (ManifoldPreintegration::update, the
+    first-order covariance propagation of ``integrateMeasurement``), but with the error state
+    resolved in the interval's start frame: there the transition matrix is
+    ``[[I, 0, 0], [-h [f]x, I, dt I], [-dt [f]x, 0, I]]`` (``f = R a``, ``h = dt^2 / 2``), and
+    the isotropic accelerometer and integration noises stay isotropic, so no 9x9 products are
+    needed. The end-frame quantities GTSAM keeps follow by one rotation at the end."""
+    nf = len(bounds) - 1
+    out_dt = np.zeros(nf)
+    dR = np.zeros((nf, 3, 3))
+    dP = np.zeros((nf, 3))
+    dV = np.zeros((nf, 3))
+    H = np.zeros((nf, 9, 6))
+    cov = np.zeros((nf, 9, 9))
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    P = np.empty((9, 9))
+    Q = np.empty((9, 9))
+    JR = np.empty((3, 3))    # d theta / d b_gyro, start frame (R times GTSAM's delRdelBiasOmega)
+    JPa = np.empty((3, 3))
+    JPg = np.empty((3, 3))
+    JVa = np.empty((3, 3))
+    JVg = np.empty((3, 3))
+    Dg = np.empty((3, 3))
+    G = np.empty((3, 3))     # R' Jr(w dt)
+    for k in range(nf):
+        R[:, :] = 0.0
+        R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+        p = np.zeros(3)
+        v = np.zeros(3)
+        P[:, :] = 0.0
+        JR[:, :] = 0.0
+        JPa[:, :] = 0.0
+        JPg[:, :] = 0.0
+        JVa[:, :] = 0.0
+        JVg[:, :] = 0.0
+        T = 0.0
+        for s in range(bounds[k], bounds[k + 1]):
+            h = dt[s]
+            T += h
+            a0, a1, a2 = acc[s, 0] - bias_hat[0], acc[s, 1] - bias_hat[1], acc[s, 2] - bias_hat[2]
+            w0, w1, w2 = omg[s, 0] - bias_hat[3], omg[s, 1] - bias_hat[4], omg[s, 2] - bias_hat[5]
+            h22 = 0.5 * h * h
+            # specific force in the start frame, with the rotation at the start of the sample
+            f0 = R[0, 0] * a0 + R[0, 1] * a1 + R[0, 2] * a2
+            f1 = R[1, 0] * a0 + R[1, 1] * a1 + R[1, 2] * a2
+            f2 = R[2, 0] * a0 + R[2, 1] * a1 + R[2, 2] * a2
+            # NavState::update: p += v dt + R a dt^2/2, v += R a dt, R <- R Exp(w dt)
+            bv0 = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+            bv1 = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+            bv2 = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+            x0, x1, x2 = h * bv0 + h22 * a0, h * bv1 + h22 * a1, h * bv2 + h22 * a2
+            p[0] += R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
+            p[1] += R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2
+            p[2] += R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2
+            v[0] += h * f0
+            v[1] += h * f1
+            v[2] += h * f2
+            # Exp(w dt) and its right Jacobian
+            t0, t1, t2 = w0 * h, w1 * h, w2 * h
+            th2 = t0 * t0 + t1 * t1 + t2 * t2
+            if th2 < 1e-10:
+                sa = 1.0 - th2 / 6.0
+                sb = 0.5 - th2 / 24.0
+                sc = 1.0 / 6.0 - th2 / 120.0
+            else:
+                th = np.sqrt(th2)
+                sa = np.sin(th) / th
+                sb = (1.0 - np.cos(th)) / th2
+                sc = (th - np.sin(th)) / (th2 * th)
+            E00 = 1.0 - sb * (t1 * t1 + t2 * t2)
+            E01 = -sa * t2 + sb * t0 * t1
+            E02 = sa * t1 + sb * t0 * t2
+            E10 = sa * t2 + sb * t0 * t1
+            E11 = 1.0 - sb * (t0 * t0 + t2 * t2)
+            E12 = -sa * t0 + sb * t1 * t2
+            E20 = -sa * t1 + sb * t0 * t2
+            E21 = sa * t0 + sb * t1 * t2
+            E22 = 1.0 - sb * (t0 * t0 + t1 * t1)
+            # Jr = I - sb [t]x + sc [t]x^2
+            J00 = 1.0 - sc * (t1 * t1 + t2 * t2)
+            J01 = sb * t2 + sc * t0 * t1
+            J02 = -sb * t1 + sc * t0 * t2
+            J10 = -sb * t2 + sc * t0 * t1
+            J11 = 1.0 - sc * (t0 * t0 + t2 * t2)
+            J12 = sb * t0 + sc * t1 * t2
+            J20 = sb * t1 + sc * t0 * t2
+            J21 = -sb * t0 + sc * t1 * t2
+            J22 = 1.0 - sc * (t0 * t0 + t1 * t1)
+            for r in range(3):
+                Rn[r, 0] = R[r, 0] * E00 + R[r, 1] * E10 + R[r, 2] * E20
+                Rn[r, 1] = R[r, 0] * E01 + R[r, 1] * E11 + R[r, 2] * E21
+                Rn[r, 2] = R[r, 0] * E02 + R[r, 1] * E12 + R[r, 2] * E22
+            for r in range(3):
+                G[r, 0] = (Rn[r, 0] * J00 + Rn[r, 1] * J10 + Rn[r, 2] * J20) * h
+                G[r, 1] = (Rn[r, 0] * J01 + Rn[r, 1] * J11 + Rn[r, 2] * J21) * h
+                G[r, 2] = (Rn[r, 0] * J02 + Rn[r, 1] * J12 + Rn[r, 2] * J22) * h
+            # bias Jacobians (ManifoldPreintegration::update, start frame): D = -[f]x JR (old JR)
+            for c in range(3):
+                Dg[0, c] = -(f1 * JR[2, c] - f2 * JR[1, c])
+                Dg[1, c] = -(f2 * JR[0, c] - f0 * JR[2, c])
+                Dg[2, c] = -(f0 * JR[1, c] - f1 * JR[0, c])
+            for r in range(3):
+                for c in range(3):
+                    JPa[r, c] += JVa[r, c] * h - h22 * R[r, c]
+                    JPg[r, c] += h * JVg[r, c] + h22 * Dg[r, c]
+                    JVa[r, c] += -R[r, c] * h
+                    JVg[r, c] += Dg[r, c] * h
+                    JR[r, c] -= G[r, c]
+            # covariance, start frame: Q = A P, P = Q A^T + noise
+            for c in range(9):
+                q0, q1, q2 = P[0, c], P[1, c], P[2, c]
+                # [f]x applied to the rotation rows
+                u0 = f1 * q2 - f2 * q1
+                u1 = f2 * q0 - f0 * q2
+                u2 = f0 * q1 - f1 * q0
+                Q[0, c], Q[1, c], Q[2, c] = q0, q1, q2
+                Q[3, c] = P[3, c] - h22 * u0 + h * P[6, c]
+                Q[4, c] = P[4, c] - h22 * u1 + h * P[7, c]
+                Q[5, c] = P[5, c] - h22 * u2 + h * P[8, c]
+                Q[6, c] = P[6, c] - h * u0
+                Q[7, c] = P[7, c] - h * u1
+                Q[8, c] = P[8, c] - h * u2
+            for r in range(9):
+                q0, q1, q2 = Q[r, 0], Q[r, 1], Q[r, 2]
+                u0 = f1 * q2 - f2 * q1
+                u1 = f2 * q0 - f0 * q2
+                u2 = f0 * q1 - f1 * q0
+                P[r, 0], P[r, 1], P[r, 2] = q0, q1, q2
+                P[r, 3] = Q[r, 3] - h22 * u0 + h * Q[r, 6]
+                P[r, 4] = Q[r, 4] - h22 * u1 + h * Q[r, 7]
+                P[r, 5] = Q[r, 5] - h22 * u2 + h * Q[r, 8]
+                P[r, 6] = Q[r, 6] - h * u0
+                P[r, 7] = Q[r, 7] - h * u1
+                P[r, 8] = Q[r, 8] - h * u2
+            ca = var_a / h
+            cg = var_g / h
+            for r in range(3):
+                P[3 + r, 3 + r] += ca * h22 * h22 + var_i * h
+                P[3 + r, 6 + r] += ca * h22 * h
+                P[6 + r, 3 + r] += ca * h22 * h
+                P[6 + r, 6 + r] += ca * h * h
+                for c in range(3):
+                    P[r, c] += cg * (G[r, 0] * G[c, 0] + G[r, 1] * G[c, 1] + G[r, 2] * G[c, 2])
+            R[:, :] = Rn
+        out_dt[k] = T
+        dR[k] = R
+        dP[k] = p
+        dV[k] = v
+        # back to GTSAM's end frame for theta (R^T), the residuals' start frame for p and v
+        for r in range(3):
+            for c in range(3):
+                H[k, r, 3 + c] = R[0, r] * JR[0, c] + R[1, r] * JR[1, c] + R[2, r] * JR[2, c]
+                H[k, 3 + r, c] = JPa[r, c]
+                H[k, 3 + r, 3 + c] = JPg[r, c]
+                H[k, 6 + r, c] = JVa[r, c]
+                H[k, 6 + r, 3 + c] = JVg[r, c]
+        for r in range(9):
+            for c in range(9):
+                Q[r, c] = P[r, c]
+        for c in range(9):  # rows 0..2 <- R^T rows
+            x0, x1, x2 = Q[0, c], Q[1, c], Q[2, c]
+            for r in range(3):
+                Q[r, c] = R[0, r] * x0 + R[1, r] * x1 + R[2, r] * x2
+        for r in range(9):  # columns 0..2 <- times R
+            x0, x1, x2 = Q[r, 0], Q[r, 1], Q[r, 2]
+            for c in range(3):
+                cov[k, r, c] = x0 * R[0, c] + x1 * R[1, c] + x2 * R[2, c]
+            for c in range(3, 9):
+                cov[k, r, c] = Q[r, c]
+    return out_dt, dR, dP, dV, H, cov
+
+
 @dataclass
 class ImuNoise:
     """Continuous-time noise densities of the IMU, SI units.
@@ -187,8 +364,8 @@ class Preintegrated:
 
 
 def preintegrate(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, factor_of: NDArray, n_factors: int,
-                 noise: ImuNoise, bias_hat: NDArray | None = None) -> Preintegrated:
-    """Preintegrate super-samples with GTSAM, one ``PreintegratedImuMeasurements`` per factor.
+                 noise: ImuNoise, bias_hat: NDArray | None = None, method: str = "numba") -> Preintegrated:
+    """Preintegrate super-samples, one factor per node interval.
 
     Parameters
     ----------
@@ -198,9 +375,56 @@ def preintegrate(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, factor_of:
     n_factors : int
     noise : ImuNoise
     bias_hat : (6,) bias to preintegrate with, ``[accel m/s^2, gyro rad/s]`` (default zero).
+    method : ``"numba"`` (default, :func:`preintegrate_span`) or ``"gtsam"`` (one
+        ``gtsam.PreintegratedImuMeasurementsManifold`` per factor, bias Jacobians by differences
+        of its ``predict``: the reference the numba kernel is tested against).
     """
+    bounds = np.searchsorted(np.asarray(factor_of), np.arange(n_factors + 1))
+    if method == "numba":
+        return preintegrate_span(dtheta_rad, dv_mps, dt_s, bounds, noise, bias_hat)
+    if method == "gtsam":
+        return _preintegrate_gtsam(dtheta_rad, dv_mps, dt_s, bounds, noise, bias_hat)
+    raise ValueError(f"preintegration method {method!r}: use 'numba' or 'gtsam'")
+
+
+def preintegrate_span(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, bounds: NDArray, noise: ImuNoise,
+                      bias_hat: NDArray | None = None) -> Preintegrated:
+    """Preintegrate the factors whose super-samples are ``[bounds[k], bounds[k + 1])`` (numba).
+
+    The same sums as GTSAM's ``PreintegratedImuMeasurementsManifold`` (rotation, position and
+    velocity increments, their bias Jacobians, ``preintMeasCov``; the covariance turned into the
+    start frame as :class:`Preintegrated` holds it), equal to rounding (``tests/test_preintegration_kernel.py``),
+    with no per-sample Python call. Chunk-friendly: the arrays need only hold the super-samples of
+    the factors asked for (``bounds`` indexes into them), so a caller can preintegrate a long log
+    factor range by factor range.
+
+    Parameters
+    ----------
+    dtheta_rad, dv_mps : (m, 3) super-sample increments (see :func:`supersample`), rad and m/s.
+    dt_s : (m,) super-sample durations, s.
+    bounds : (n + 1,) int, non-decreasing: factor ``k`` integrates super-samples ``bounds[k]`` to
+        ``bounds[k + 1] - 1``.
+    noise : ImuNoise, isotropic densities.
+    bias_hat : (6,) bias to preintegrate with, ``[accel m/s^2, gyro rad/s]`` (default zero).
+    """
+    bias_hat = np.zeros(6) if bias_hat is None else np.asarray(bias_hat, float)
+    dt = np.ascontiguousarray(dt_s, float)
+    if len(dt) and not np.all(dt > 0):
+        raise ValueError("preintegration: every super-sample duration must be positive")
+    acc = np.ascontiguousarray(dv_mps, float) / dt[:, None]
+    omg = np.ascontiguousarray(dtheta_rad, float) / dt[:, None]
+    out_dt, dR, dP, dV, H, cov = _preintegrate_kernel(acc, omg, dt, np.asarray(bounds, np.int64), bias_hat,
+                                                      noise.vrw_mps_rts**2, noise.arw_rad_rts**2,
+                                                      noise.integration_sigma_m_rts**2)
+    return Preintegrated(out_dt, dR, dP, dV, H, cov, bias_hat)
+
+
+def _preintegrate_gtsam(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, bounds: NDArray, noise: ImuNoise,
+                        bias_hat: NDArray | None = None) -> Preintegrated:
+    """:func:`preintegrate_span` with GTSAM, one ``PreintegratedImuMeasurementsManifold`` per factor."""
     import gtsam
 
+    n_factors = len(bounds) - 1
     bias_hat = np.zeros(6) if bias_hat is None else np.asarray(bias_hat, float)
     p = gtsam.PreintegrationParams.MakeSharedU(0.0)
     p.setGyroscopeCovariance(noise.arw_rad_rts**2 * np.eye(3))
@@ -210,7 +434,6 @@ def preintegrate(dtheta_rad: NDArray, dv_mps: NDArray, dt_s: NDArray, factor_of:
     pim = gtsam.PreintegratedImuMeasurementsManifold(p, bh)
     acc = dv_mps / dt_s[:, None]
     omg = dtheta_rad / dt_s[:, None]
-    bounds = np.searchsorted(factor_of, np.arange(n_factors + 1))
     out_dt = np.zeros(n_factors)
     dR = np.zeros((n_factors, 3, 3))
     dP = np.zeros((n_factors, 3))
