@@ -132,3 +132,44 @@ def test_marginal_prior_carries_the_past(P):
     np.testing.assert_allclose(xr[0][cut:], xb[0][cut:], rtol=1e-7, atol=1e-9 * np.abs(xb[0]).max())
     if P:
         np.testing.assert_allclose(xr[1], xb[1], rtol=1e-7)
+
+
+def test_block_cholesky_step_equals_gtsam_qr():
+    """A plain chain goes through its normal equations (block Cholesky, one refinement); the
+    step equals GTSAM's QR of the same blocks, and a rank-deficient chain is left to GTSAM."""
+    pb = Chain(20, 6, 0, seed=11)
+    x0 = (np.random.default_rng(3).normal(size=(20, 6)) * pb.space.scale, np.zeros(0))
+    B = pb.blocks(x0, 0, 20, None)
+    system = sv.chain_system(B, pb.space, 0, 20)
+    factors = sv.factor_chain(system)
+    assert factors is not None
+    d_chol = sv.solve_chain(system, factors, pb.space)
+    g = sv.graph(B, pb.space, 0, 20)
+    d_qr, _, promise = sv.solve(g, 20, pb.space, with_model=True)
+    s = pb.space.scale
+    # normal equations: accurate to the condition number times rounding (here about 1e-7 of the step)
+    np.testing.assert_allclose(d_chol / s, d_qr / s, rtol=0, atol=1e-5 * np.max(np.abs(d_qr / s)))
+    # the model decrease of the step equals GTSAM's error difference
+    assert sv.model_decrease(B, d_chol, None, 0) == pytest.approx(promise, rel=1e-8)
+    assert sv.model_decrease(B, d_qr, None, 0) == pytest.approx(promise, rel=1e-9)
+    # the process model alone leaves the chain's start free: not positive definite, no step
+    holed = [blk for blk in B if blk[0] == "between"]
+    assert sv.factor_chain(sv.chain_system(holed, pb.space, 0, 20)) is None
+    # a static variable: not a plain chain
+    pb3 = Chain(10, 3, 2, seed=2)
+    B3 = pb3.blocks((np.zeros((10, 3)), np.zeros(2)), 0, 10, None)
+    assert sv.chain_system(B3, pb3.space, 0, 10) is None
+
+
+def test_badly_conditioned_chain_step_is_accurate_or_left_to_qr():
+    """60 nodes of a growing random chain: the information's condition number is far beyond
+    1e12. The block-Cholesky step is either within 1e-4 of GTSAM's QR step or refused."""
+    pb = Chain(60, 6, 0, seed=11)
+    x0 = (np.random.default_rng(3).normal(size=(60, 6)) * pb.space.scale, np.zeros(0))
+    B = pb.blocks(x0, 0, 60, None)
+    system = sv.chain_system(B, pb.space, 0, 60)
+    d_chol = sv.solve_chain(system, sv.factor_chain(system), pb.space)
+    d_qr, _ = sv.solve(sv.graph(B, pb.space, 0, 60), 60, pb.space)
+    s = pb.space.scale
+    if d_chol is not None:
+        assert np.max(np.abs(d_chol - d_qr) / s) <= 2e-4 * np.max(np.abs(d_qr / s))

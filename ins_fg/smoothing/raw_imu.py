@@ -62,6 +62,14 @@ FILTER_IEKF_ITERATIONS = 4
 """Iterations of the forward filter's node update (an iterated EKF) when its attitude moves."""
 FILTER_RELINEARISE_ATT_RAD = 0.2 * np.pi / 180.0
 """... and at once, node by node, while its attitude correction exceeds this, rad."""
+STAGE1_PROMISE = 1.0
+"""Batch: the least-squares stage that precedes the robust one stops once a step was promised
+at most this decrease of the cost (:func:`.solver.model_decrease`: no state moved by more than
+1.4 of its sigma, and the next step, quadratically smaller, would not be seen in the robust
+weights; the robust stage goes on from there)."""
+FINAL_PROMISE = 1e-2
+"""... and the last stage once a step was promised at most this (no state moved by more than
+0.14 of its sigma; the next step, a fraction of that, is not worth a solve)."""
 
 
 def fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConfig, str]:
@@ -1192,11 +1200,13 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
         return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
     # stage 1: least squares on the fixes that pass the forward filter's test
     prob.fix_active = fix_gate
-    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats)
+    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats,
+                            promise_tol=STAGE1_PROMISE if cfg.robust != "none" else FINAL_PROMISE)
     # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
     if cfg.robust != "none":
         prob.fix_active = np.ones(len(p.fixes["node"]), bool)
-        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
+        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats,
+                                promise_tol=FINAL_PROMISE)
     stats["fix_active"] = prob.fix_active
     t_c = time.perf_counter()
     cov = solver.marginals(prob, x).nodes

@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -49,6 +50,11 @@ STALL_PROMISE = 1e-3
 than this fraction of the cost."""
 STEP_TOL = 0.02
 """Converged when the largest step is below this many state scales."""
+REFINE_STEPS = 1
+"""Iterative-refinement steps of the block-Cholesky solve of a chain (:func:`solve_chain`)."""
+CHOLESKY_STEP_TOL = 1e-4
+"""The block-Cholesky step is used when its last refinement changed it by at most this fraction
+of its largest entry (scaled coordinates); else GTSAM's QR solves that iteration."""
 
 
 class SolverError(InsFgError):
@@ -97,6 +103,25 @@ class Problem(Protocol):
 def cost(blocks: list) -> float:
     """Half the sum of squared whitened residuals."""
     return float(sum(0.5 * np.sum(b**2) for _, _, _, b in blocks))
+
+
+def model_decrease(blocks: list, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> float:
+    """The decrease of the cost that the linearised blocks promise for the step: ``cost(b) -
+    cost(b + A d)``, natural units (the same number as GTSAM's ``error`` of the Gaussian graph
+    at zero minus at the step, without a pass over the graph). Twice it is the step's squared
+    Mahalanobis length under the linear model's information, so every state moved by at most
+    ``sqrt(2 * decrease)`` of its marginal sigma."""
+    total = 0.0
+    for _, keys, As, b in blocks:
+        lin = b.copy()
+        for c, A in enumerate(As):
+            kc = keys[:, c]
+            if np.all(kc == STATIC):
+                lin += np.einsum("nrp,p->nr", A, d_static)
+            else:
+                lin += np.einsum("nrd,nd->nr", A, d_nodes[kc - lo])
+        total += 0.5 * (float(np.sum(b * b)) - float(np.sum(lin * lin)))
+    return total
 
 
 def _sep_factor(g, keys_row: NDArray, As_row: list, b_row: NDArray, space: Space, key_of) -> None:
@@ -344,6 +369,216 @@ def chain_covariances(bn, n: int, space: Space) -> Marginals:
     return Marginals(Pn[:, :d, :d].copy(), Pn[0, d:, d:].copy(), Pn[:, :d, d:].copy())
 
 
+# ----------------------------------------------------------------------------- the chain's normal equations
+@numba.njit(cache=True)
+def _accumulate(Hd, Ho, v, keys, A1, A2, two, b, scale):
+    """Add the rows ``b + A1 dx_k1 (+ A2 dx_k2)`` (``k2 = k1 + 1``) to the chain's information
+    ``Hd`` (node blocks), ``Ho`` (blocks ``k, k + 1``) and ``v = A^T b``, in scaled coordinates,
+    skipping the zero entries of each row (most rows touch a few states)."""
+    n, r, D = A1.shape
+    i1 = np.empty(D, np.int64)
+    a1 = np.empty(D)
+    i2 = np.empty(D, np.int64)
+    a2 = np.empty(D)
+    for q in range(n):
+        k1 = keys[q, 0]
+        k2 = keys[q, 1] if two else k1
+        for t in range(r):
+            m1 = 0
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    i1[m1] = c
+                    a1[m1] = A1[q, t, c] * scale[c]
+                    m1 += 1
+            m2 = 0
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        i2[m2] = c
+                        a2[m2] = A2[q, t, c] * scale[c]
+                        m2 += 1
+            bt = b[q, t]
+            for x in range(m1):
+                ax = a1[x]
+                v[k1, i1[x]] += ax * bt
+                for y in range(m1):
+                    Hd[k1, i1[x], i1[y]] += ax * a1[y]
+                for y in range(m2):
+                    Ho[k1, i1[x], i2[y]] += ax * a2[y]
+            for x in range(m2):
+                ax = a2[x]
+                v[k2, i2[x]] += ax * bt
+                for y in range(m2):
+                    Hd[k2, i2[x], i2[y]] += ax * a2[y]
+
+
+@numba.njit(cache=True)
+def _cholesky(S, L):
+    """Lower Cholesky factor of the symmetric ``S`` into ``L``; False if not positive definite."""
+    D = S.shape[0]
+    for j in range(D):
+        s = S[j, j]
+        for p in range(j):
+            s -= L[j, p] * L[j, p]
+        if not s > 0.0:
+            return False
+        ljj = np.sqrt(s)
+        L[j, j] = ljj
+        for i in range(j + 1, D):
+            s = S[i, j]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            L[i, j] = s / ljj
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@numba.njit(cache=True)
+def _forward(L, B):
+    """``L^-1 B`` for lower-triangular ``L`` and a (D, m) ``B`` (in place)."""
+    D, m = B.shape
+    for c in range(m):
+        for i in range(D):
+            s = B[i, c]
+            for p in range(i):
+                s -= L[i, p] * B[p, c]
+            B[i, c] = s / L[i, i]
+
+
+@numba.njit(cache=True)
+def _factor_chain(Hd, Ho, L, MT):
+    """Block Cholesky of the block-tridiagonal information: ``L[k]`` the node blocks,
+    ``MT[k] = L[k]^-1 Ho[k]`` (so that the block below the diagonal is ``MT[k]^T``). Returns the
+    first node whose block is not positive definite, or -1."""
+    n, D, _ = Hd.shape
+    S = np.empty((D, D))
+    for k in range(n):
+        S[:, :] = Hd[k]
+        if k > 0:
+            M = MT[k - 1]
+            for i in range(D):
+                for j in range(i + 1):
+                    s = 0.0
+                    for p in range(D):
+                        s += M[p, i] * M[p, j]
+                    S[i, j] -= s
+                    S[j, i] = S[i, j]
+        if not _cholesky(S, L[k]):
+            return k
+        if k < n - 1:
+            MT[k] = Ho[k]
+            _forward(L[k], MT[k])
+    return -1
+
+
+@numba.njit(cache=True)
+def _solve_factored(L, MT, v):
+    """The chain's Gauss-Newton step ``-H^-1 v`` from :func:`_factor_chain` (scaled coordinates)."""
+    n, D, _ = L.shape
+    y = np.empty((n, D))
+    for k in range(n):
+        for i in range(D):
+            s = -v[k, i]
+            if k > 0:
+                for p in range(D):
+                    s -= MT[k - 1, p, i] * y[k - 1, p]
+            for p in range(i):
+                s -= L[k, i, p] * y[k, p]
+            y[k, i] = s / L[k, i, i]
+    x = np.empty((n, D))
+    for k in range(n - 1, -1, -1):
+        for i in range(D - 1, -1, -1):
+            s = y[k, i]
+            if k < n - 1:
+                for p in range(D):
+                    s -= MT[k, i, p] * x[k + 1, p]
+            for p in range(i + 1, D):
+                s -= L[k, p, i] * x[k, p]
+            x[k, i] = s / L[k, i, i]
+    return x
+
+
+def chain_system(blocks: list, space: Space, lo: int, n: int):
+    """The normal equations of the blocks of window ``[lo, lo + n)`` as a block-tridiagonal
+    system in scaled coordinates, ``(Hd (n, D, D), Ho (n - 1, D, D), v (n, D))`` with
+    ``H = A^T A`` and ``v = A^T b``; None when the blocks are not a plain chain (a static
+    variable, a factor on two nodes that are not neighbours, no between block): those go
+    through GTSAM's QR (:func:`graph`)."""
+    if space.P or n < 2 or not any(kind == "between" for kind, _, _, _ in blocks):
+        return None
+    D = space.D
+    Hd = np.zeros((n, D, D))
+    Ho = np.zeros((n - 1, D, D))
+    v = np.zeros((n, D))
+    scale = np.asarray(space.scale, float)
+    for _, keys, As, b in blocks:
+        if len(keys) == 0:
+            continue
+        k = np.asarray(keys, np.int64) - lo
+        if np.any(k < 0) or np.any(k >= n) or k.shape[1] > 2:
+            return None
+        two = k.shape[1] == 2
+        if two and np.any(k[:, 1] != k[:, 0] + 1):
+            return None
+        A1 = np.ascontiguousarray(As[0], float)
+        A2 = np.ascontiguousarray(As[1], float) if two else A1
+        _accumulate(Hd, Ho, v, k, A1, A2, two, np.ascontiguousarray(b, float), scale)
+    return Hd, Ho, v
+
+
+def factor_chain(system) -> tuple[NDArray, NDArray] | None:
+    """The block Cholesky factors ``(L, MT)`` of a :func:`chain_system`, or None when the
+    information is not positive definite (to rounding): then GTSAM's QR decides."""
+    Hd, Ho, _ = system
+    n, D, _ = Hd.shape
+    L = np.zeros((n, D, D))
+    MT = np.zeros((max(n - 1, 1), D, D))
+    if _factor_chain(Hd, Ho, L, MT) >= 0:
+        return None
+    return L, MT
+
+
+@numba.njit(cache=True)
+def _chain_product(Hd, Ho, x):
+    """``H x`` of the block-tridiagonal information."""
+    n, D, _ = Hd.shape
+    out = np.zeros((n, D))
+    for k in range(n):
+        for i in range(D):
+            s = 0.0
+            for p in range(D):
+                s += Hd[k, i, p] * x[k, p]
+            if k < n - 1:
+                for p in range(D):
+                    s += Ho[k, i, p] * x[k + 1, p]
+            if k > 0:
+                for p in range(D):
+                    s += Ho[k - 1, p, i] * x[k - 1, p]
+            out[k, i] = s
+    return out
+
+
+def solve_chain(system, factors, space: Space) -> NDArray | None:
+    """The Gauss-Newton step of every node (natural units) from :func:`factor_chain`, with
+    :data:`REFINE_STEPS` steps of iterative refinement: the normal equations square the
+    condition number (a plain solve of the navigation-grade strapdown problem is good to about
+    1e-4 of the step); one refinement brings it to about 1e-6 of the step, the level at which it
+    and GTSAM's QR agree (``tests/test_solver.py``)."""
+    Hd, Ho, v = system
+    L, MT = factors
+    x = _solve_factored(L, MT, v)
+    for _ in range(REFINE_STEPS):
+        r = v + _chain_product(Hd, Ho, x)  # H x = -v: the residual, as a right-hand side "v"
+        c = _solve_factored(L, MT, r)
+        x += c
+    # the last correction measures the error left: too large (a badly conditioned chain), and
+    # the caller takes GTSAM's QR instead
+    if not np.all(np.isfinite(x)) or np.max(np.abs(c)) > CHOLESKY_STEP_TOL * max(np.max(np.abs(x)), 1e-300):
+        return None
+    return x * np.asarray(space.scale)[None, :]
+
+
 def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
     """Marginal covariances of the nodes ``[lo, hi)`` at ``x``."""
     hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
@@ -358,7 +593,8 @@ def new_stats() -> dict:
 
 
 def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None, prior: Any = None,
-                 robust: bool = False, max_iterations: int = 20, stats: dict | None = None) -> Any:
+                 robust: bool = False, max_iterations: int = 20, stats: dict | None = None,
+                 promise_tol: float | None = None) -> Any:
     """Gauss-Newton with a backtracking line search over nodes ``[lo, hi)`` (the others fixed).
 
     Parameters
@@ -370,6 +606,10 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
     robust : bool, reweight (``problem.update_weights``) before every step.
     max_iterations : int
     stats : dict, updated in place (see :func:`new_stats`).
+    promise_tol : float, optional. Also converged once a step that decreased the cost had been
+        promised at most this decrease by the linear model (:func:`model_decrease`): the step moved
+        no state by more than ``sqrt(2 promise_tol)`` of its marginal sigma, and Gauss-Newton's
+        next step is smaller still. None: only the step-size and cost tests below.
 
     Returns
     -------
@@ -385,16 +625,30 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         return _linear(problem, x, lo, hi, prior, robust, max_iterations, stats)
     dmax = np.inf
     stats["converged"] = False
+    B_next = None
     for _ in range(max_iterations):
         if robust:
             problem.update_weights(x, lo, hi)
         t0 = time.perf_counter()
-        B = problem.blocks(x, lo, hi, prior)
+        # without reweighting, the blocks at the accepted step of the line search are this one's
+        B = B_next if B_next is not None and not robust else problem.blocks(x, lo, hi, prior)
+        B_next = None
         c0 = cost(B)
         t1 = time.perf_counter()
-        g = graph(B, sp, lo, n)
+        # a plain chain: its normal equations in scaled coordinates, by block Cholesky; else
+        # (a static variable, or not positive definite to rounding) GTSAM's QR
+        system = chain_system(B, sp, lo, n)
+        factors = factor_chain(system) if system is not None else None
         t2 = time.perf_counter()
-        d, ds, promise = solve(g, n, sp, with_model=True)
+        d = solve_chain(system, factors, sp) if factors is not None else None
+        ds = None
+        if d is None:
+            g = graph(B, sp, lo, n)
+            t2 = time.perf_counter()
+            d, ds = solve(g, n, sp)
+            del g
+        del system, factors
+        promise = model_decrease(B, d, ds, lo)
         t3 = time.perf_counter()
         stats["build_s"] += t1 - t0
         stats["graph_s"] += t2 - t1
@@ -404,7 +658,8 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         decreased = False
         for _ in range(8):
             xn = problem.retract(x, step * d, None if ds is None else step * ds, lo)
-            c1 = cost(problem.blocks(xn, lo, hi, prior))
+            B_next = problem.blocks(xn, lo, hi, prior)
+            c1 = cost(B_next)
             if c1 <= c0 * (1 + 1e-12):
                 decreased = True
                 break
@@ -424,10 +679,11 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
             else:
                 stats["converged"] = True
             break
+        del B
         x = xn
         stats["cost"] = c1
         dmax = step * rel
-        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0):
+        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0) or (promise_tol is not None and promise <= promise_tol):
             stats["converged"] = True
             break
     else:
