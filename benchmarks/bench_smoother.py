@@ -7,6 +7,11 @@ Parts (``--part``, default all):
   gyrocompass, over ``--seeds`` seeds: smoothed vs reset-at-fixes vs free-inertial horizontal RMS,
   bias z-scores, sigma consistency.
 * ``speed``: the same voyage, 24 h and 48 h at 100 Hz, batch: time, peak RSS, time split, ratio.
+* ``versus``: the demo voyage (``ins-fg simulate default --reset-at-fixes``, 24 h, 100 Hz
+  strapdown) smoothed by this tree and by another (``--base-tree``, e.g. a git worktree of an
+  older commit), alternately in fresh processes on the same log (``ins-fg smooth``, then this
+  tree's ``ins-fg evaluate``): median wall and CPU time, peak RSS, their ratios, horizontal and
+  heading RMS, fit status, iterations.
 * ``lm``: GTSAM's LevenbergMarquardtOptimizer run naively on the same graph (every factor a
   Python ``gtsam.CustomFactor``), against the project's Python-side Gauss-Newton, 0.5 h and 1 h.
 * ``pyins``: python-ins's feedback Kalman filter (``pyins.filters.run_feedback_filter``) on the
@@ -134,6 +139,64 @@ def part_speed(repeat: int) -> None:
     print(f"[speed] 48 h / 24 h time ratio {res[48] / res[24]:.2f}")
 
 
+def _cli_child(tree: Path, args: list[str]) -> tuple[float, float, float]:
+    """Run ``ins-fg ARGS`` with ``tree`` first on the path, in a fresh process: (wall s, CPU s,
+    peak RSS MB) of that process alone (``os.wait4``)."""
+    import os
+
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "ins_fg", *args], cwd=tree, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise RuntimeError(f"ins-fg {' '.join(args)} in {tree} failed ({proc.returncode}): {err[-2000:]}")
+    return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0
+
+
+def part_versus(base_tree: Path, repeat: int) -> None:
+    import json
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    log = OUT / "demo_24h.mcap"
+    if not log.exists():
+        _cli_child(ROOT, ["simulate", "default", "-o", str(log), "--reset-at-fixes", "-q"])
+    trees = {"base": Path(base_tree).resolve(), "new": ROOT}
+    # warm the numba caches of both trees (compilation is not the smoother's time)
+    for name, tree in trees.items():
+        _cli_child(tree, ["smooth", str(log), "-o", str(OUT / f"versus_{name}.mcap"),
+                          "--summary", str(OUT / f"versus_{name}.json")])
+    res = {name: [] for name in trees}
+    for _ in range(repeat):
+        for name, tree in trees.items():  # alternately, so both see the same machine load
+            sol, summ = OUT / f"versus_{name}.mcap", OUT / f"versus_{name}.json"
+            res[name].append(_cli_child(tree, ["smooth", str(log), "-o", str(sol), "--summary", str(summ)]))
+    out = {}
+    for name in trees:
+        sol, summ, met = OUT / f"versus_{name}.mcap", OUT / f"versus_{name}.json", OUT / f"versus_{name}_metrics.json"
+        _cli_child(ROOT, ["evaluate", str(log), str(sol), "--json", str(met)])
+        m = json.loads(met.read_text())
+        m = m.get("/solution/nav", m)
+        s = json.loads(summ.read_text())
+        r = np.array(res[name])
+        out[name] = {"wall": float(np.median(r[:, 0])), "cpu": float(np.median(r[:, 1])), "rss": float(r[:, 2].max()),
+                     "rms": m["rms_m"], "head": m["heading_rms_deg"], "fit": f"{'ok' if s['fit'].get('ok') else 'NOT ok'} (cost/dof {s['fit']['cost_per_dof']:.4f})",
+                     "it": s["iterations"], "split": s["time_split_s"]}
+        o = out[name]
+        split = ", ".join(f"{k[:-2]} {v:.1f}" for k, v in o["split"].items())
+        print(f"[versus] {name} ({trees[name]}): median wall {o['wall']:.1f} s, CPU {o['cpu']:.1f} s over {repeat}, "
+              f"peak RSS {o['rss']:.0f} MB, {o['it']} iterations, horizontal RMS {o['rms']:.3f} m, "
+              f"heading RMS {o['head']:.5f} deg, fit {o['fit']}; split s: {split}")
+    b, n = out["base"], out["new"]
+    print(f"[versus] new / base: wall {n['wall'] / b['wall']:.3f}, CPU {n['cpu'] / b['cpu']:.3f}, "
+          f"peak RSS {n['rss'] / b['rss']:.3f}; horizontal RMS change {n['rms'] - b['rms']:+.4f} m, "
+          f"heading RMS change {n['head'] - b['head']:+.6f} deg")
+
+
 def part_lm() -> None:
     import gtsam
 
@@ -212,7 +275,8 @@ def part_pyins(hours: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", default="all", choices=["all", "recovery", "accuracy", "speed", "lm", "pyins"])
+    ap.add_argument("--part", default="all", choices=["all", "recovery", "accuracy", "speed", "versus", "lm", "pyins"])
+    ap.add_argument("--base-tree", default=None, help="source tree to compare with (--part versus)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--pyins-hours", type=float, default=6.0)
@@ -225,6 +289,10 @@ def main() -> None:
             part_accuracy(a.seeds)
         elif part == "speed":
             part_speed(a.repeat)
+        elif part == "versus":
+            if a.base_tree is None:
+                ap.error("--part versus needs --base-tree")
+            part_versus(Path(a.base_tree), a.repeat)
         elif part == "lm":
             part_lm()
         else:

@@ -143,12 +143,12 @@ def test_block_cholesky_step_equals_gtsam_qr():
     system = sv.chain_system(B, pb.space, 0, 20)
     factors = sv.factor_chain(system)
     assert factors is not None
-    d_chol = sv.solve_chain(system, factors, pb.space)
+    d_chol = sv.solve_chain(system, factors, pb.space, B, 0)
     g = sv.graph(B, pb.space, 0, 20)
     d_qr, _, promise = sv.solve(g, 20, pb.space, with_model=True)
     s = pb.space.scale
-    # normal equations: accurate to the condition number times rounding (here about 1e-7 of the step)
-    np.testing.assert_allclose(d_chol / s, d_qr / s, rtol=0, atol=1e-5 * np.max(np.abs(d_qr / s)))
+    # normal equations with one refinement from the rows: here about 3e-8 of the step
+    np.testing.assert_allclose(d_chol / s, d_qr / s, rtol=0, atol=1e-6 * np.max(np.abs(d_qr / s)))
     # the model decrease of the step equals GTSAM's error difference
     assert sv.model_decrease(B, d_chol, None, 0) == pytest.approx(promise, rel=1e-8)
     assert sv.model_decrease(B, d_qr, None, 0) == pytest.approx(promise, rel=1e-9)
@@ -163,13 +163,14 @@ def test_block_cholesky_step_equals_gtsam_qr():
 
 def test_badly_conditioned_chain_step_is_accurate_or_left_to_qr():
     """60 nodes of a growing random chain: the information's condition number is far beyond
-    1e12. The block-Cholesky step is either within 1e-4 of GTSAM's QR step or refused."""
+    1e12. The block-Cholesky step is either within 1e-5 of GTSAM's QR step (here about 1e-7) or
+    refused."""
     pb = Chain(60, 6, 0, seed=11)
     x0 = (np.random.default_rng(3).normal(size=(60, 6)) * pb.space.scale, np.zeros(0))
     B = pb.blocks(x0, 0, 60, None)
     system = sv.chain_system(B, pb.space, 0, 60)
-    d_chol = sv.solve_chain(system, sv.factor_chain(system), pb.space)
+    d_chol = sv.solve_chain(system, sv.factor_chain(system), pb.space, B, 0)
     d_qr, _ = sv.solve(sv.graph(B, pb.space, 0, 60), 60, pb.space)
     s = pb.space.scale
     if d_chol is not None:
-        assert np.max(np.abs(d_chol - d_qr) / s) <= 2e-4 * np.max(np.abs(d_qr / s))
+        assert np.max(np.abs(d_chol - d_qr) / s) <= 1e-5 * np.max(np.abs(d_qr / s))

@@ -1099,12 +1099,39 @@ class RawImuProblem:
         self.n_nodes = len(p.node_t)
         self.weights = Weights(p)
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
+        self._unweighted = None  # (x, fix_active, blocks) of the last whole-voyage call
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
-        weights and active fixes."""
+        weights and active fixes.
+
+        For the whole voyage, the blocks at the last state asked for are kept unweighted, so
+        that reweighting at the same state (the robust stage's next iteration, at the line
+        search's accepted point; the marginals at the solution) only rescales the rows of the
+        fixes, heading and log by the square roots of their new weights."""
         w = self.weights
-        return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
+        if lo != 0 or hi != self.n_nodes or prior is not None:
+            return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
+        c = self._unweighted
+        if c is None or c[0] is not x or not np.array_equal(c[1], self.fix_active):
+            self._unweighted = c = None  # memory: the old blocks go before the new ones are built
+            p = self.p
+            ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
+            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior))
+            self._unweighted = c
+        sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
+              "log": np.sqrt(w.log)}
+        out = []
+        for kind, keys, As, b in c[2]:
+            if kind in sw:
+                f = sw[kind]
+                As, b = [A * f[:, None, None] for A in As], b * f[:, None]
+            out.append((kind, keys, As, b))
+        return out
+
+    def forget(self) -> None:
+        """Drop the blocks kept by :meth:`blocks` (memory)."""
+        self._unweighted = None
 
     def retract(self, x: State, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> State:
         """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``) applied."""
@@ -1210,6 +1237,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     stats["fix_active"] = prob.fix_active
     t_c = time.perf_counter()
     cov = solver.marginals(prob, x).nodes
+    prob.forget()
     stats["marginals_s"] = time.perf_counter() - t_c
     sol = make_solution(prob, x, cov, log, stats, noise_src)
     finish_summary(sol.summary, wall0)

@@ -449,8 +449,9 @@ def _forward(L, B):
 @numba.njit(cache=True)
 def _factor_chain(Hd, Ho, L, MT):
     """Block Cholesky of the block-tridiagonal information: ``L[k]`` the node blocks,
-    ``MT[k] = L[k]^-1 Ho[k]`` (so that the block below the diagonal is ``MT[k]^T``). Returns the
-    first node whose block is not positive definite, or -1."""
+    ``MT[k] = L[k]^-1 Ho[k]`` (so that the block below the diagonal is ``MT[k]^T``); ``L`` and
+    ``MT`` may be ``Hd`` and ``Ho`` themselves (in place). Returns the first node whose block is
+    not positive definite, or -1."""
     n, D, _ = Hd.shape
     S = np.empty((D, D))
     for k in range(n):
@@ -499,6 +500,45 @@ def _solve_factored(L, MT, v):
     return x
 
 
+@numba.njit(cache=True)
+def _apply_rows(out, keys, A1, A2, two, scale, x):
+    """Add ``A^T A x`` of the rows (as :func:`_accumulate` takes them) to ``out``, scaled
+    coordinates, skipping zero entries."""
+    n, r, D = A1.shape
+    for q in range(n):
+        k1 = keys[q, 0]
+        k2 = keys[q, 1] if two else k1
+        for t in range(r):
+            s = 0.0
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    s += A1[q, t, c] * scale[c] * x[k1, c]
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        s += A2[q, t, c] * scale[c] * x[k2, c]
+            if s == 0.0:
+                continue
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    out[k1, c] += A1[q, t, c] * scale[c] * s
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        out[k2, c] += A2[q, t, c] * scale[c] * s
+
+
+def _chain_rows(blocks: list, lo: int):
+    """The blocks as :func:`_accumulate` takes them: ``(keys - lo, A1, A2, two, b)``."""
+    for _, keys, As, b in blocks:
+        if len(keys) == 0:
+            continue
+        two = keys.shape[1] == 2
+        A1 = np.ascontiguousarray(As[0], float)
+        yield (np.asarray(keys, np.int64) - lo, A1, np.ascontiguousarray(As[1], float) if two else A1, two,
+               np.ascontiguousarray(b, float))
+
+
 def chain_system(blocks: list, space: Space, lo: int, n: int):
     """The normal equations of the blocks of window ``[lo, lo + n)`` as a block-tridiagonal
     system in scaled coordinates, ``(Hd (n, D, D), Ho (n - 1, D, D), v (n, D))`` with
@@ -507,76 +547,53 @@ def chain_system(blocks: list, space: Space, lo: int, n: int):
     through GTSAM's QR (:func:`graph`)."""
     if space.P or n < 2 or not any(kind == "between" for kind, _, _, _ in blocks):
         return None
+    for _, keys, _, _ in blocks:
+        k = np.asarray(keys) - lo
+        if len(k) and (np.any(k < 0) or np.any(k >= n) or k.shape[1] > 2 or
+                       (k.shape[1] == 2 and np.any(k[:, 1] != k[:, 0] + 1))):
+            return None
     D = space.D
     Hd = np.zeros((n, D, D))
     Ho = np.zeros((n - 1, D, D))
     v = np.zeros((n, D))
     scale = np.asarray(space.scale, float)
-    for _, keys, As, b in blocks:
-        if len(keys) == 0:
-            continue
-        k = np.asarray(keys, np.int64) - lo
-        if np.any(k < 0) or np.any(k >= n) or k.shape[1] > 2:
-            return None
-        two = k.shape[1] == 2
-        if two and np.any(k[:, 1] != k[:, 0] + 1):
-            return None
-        A1 = np.ascontiguousarray(As[0], float)
-        A2 = np.ascontiguousarray(As[1], float) if two else A1
-        _accumulate(Hd, Ho, v, k, A1, A2, two, np.ascontiguousarray(b, float), scale)
+    for k, A1, A2, two, b in _chain_rows(blocks, lo):
+        _accumulate(Hd, Ho, v, k, A1, A2, two, b, scale)
     return Hd, Ho, v
 
 
 def factor_chain(system) -> tuple[NDArray, NDArray] | None:
-    """The block Cholesky factors ``(L, MT)`` of a :func:`chain_system`, or None when the
-    information is not positive definite (to rounding): then GTSAM's QR decides."""
+    """The block Cholesky factors ``(L, MT)`` of a :func:`chain_system`, in place of its ``Hd``
+    and ``Ho`` (memory), or None when the information is not positive definite (to rounding):
+    then GTSAM's QR decides."""
     Hd, Ho, _ = system
-    n, D, _ = Hd.shape
-    L = np.zeros((n, D, D))
-    MT = np.zeros((max(n - 1, 1), D, D))
-    if _factor_chain(Hd, Ho, L, MT) >= 0:
+    if _factor_chain(Hd, Ho, Hd, Ho) >= 0:
         return None
-    return L, MT
+    return Hd, Ho
 
 
-@numba.njit(cache=True)
-def _chain_product(Hd, Ho, x):
-    """``H x`` of the block-tridiagonal information."""
-    n, D, _ = Hd.shape
-    out = np.zeros((n, D))
-    for k in range(n):
-        for i in range(D):
-            s = 0.0
-            for p in range(D):
-                s += Hd[k, i, p] * x[k, p]
-            if k < n - 1:
-                for p in range(D):
-                    s += Ho[k, i, p] * x[k + 1, p]
-            if k > 0:
-                for p in range(D):
-                    s += Ho[k - 1, p, i] * x[k - 1, p]
-            out[k, i] = s
-    return out
-
-
-def solve_chain(system, factors, space: Space) -> NDArray | None:
+def solve_chain(system, factors, space: Space, blocks: list, lo: int) -> NDArray | None:
     """The Gauss-Newton step of every node (natural units) from :func:`factor_chain`, with
-    :data:`REFINE_STEPS` steps of iterative refinement: the normal equations square the
-    condition number (a plain solve of the navigation-grade strapdown problem is good to about
-    1e-4 of the step); one refinement brings it to about 1e-6 of the step, the level at which it
-    and GTSAM's QR agree (``tests/test_solver.py``)."""
-    Hd, Ho, v = system
+    :data:`REFINE_STEPS` steps of iterative refinement (the residual ``A^T (A x) + v`` from the
+    rows of ``blocks``, window from node ``lo``): the normal equations square the condition
+    number (a plain solve of the navigation-grade strapdown problem is good to about 1e-4 of the
+    step); one refinement brings it to about 1e-8 of the step (``tests/test_solver.py``: GTSAM's
+    QR as the reference). None when the last refinement's correction
+    exceeds :data:`CHOLESKY_STEP_TOL`: the caller takes GTSAM's QR instead."""
+    v = system[2]
     L, MT = factors
+    scale = np.asarray(space.scale, float)
     x = _solve_factored(L, MT, v)
+    c = np.zeros_like(x)
     for _ in range(REFINE_STEPS):
-        r = v + _chain_product(Hd, Ho, x)  # H x = -v: the residual, as a right-hand side "v"
+        r = v.copy()  # H x = -v: the residual, as a right-hand side "v"
+        for k, A1, A2, two, _b in _chain_rows(blocks, lo):
+            _apply_rows(r, k, A1, A2, two, scale, x)
         c = _solve_factored(L, MT, r)
         x += c
-    # the last correction measures the error left: too large (a badly conditioned chain), and
-    # the caller takes GTSAM's QR instead
     if not np.all(np.isfinite(x)) or np.max(np.abs(c)) > CHOLESKY_STEP_TOL * max(np.max(np.abs(x)), 1e-300):
         return None
-    return x * np.asarray(space.scale)[None, :]
+    return x * scale[None, :]
 
 
 def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
@@ -640,15 +657,18 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         system = chain_system(B, sp, lo, n)
         factors = factor_chain(system) if system is not None else None
         t2 = time.perf_counter()
-        d = solve_chain(system, factors, sp) if factors is not None else None
+        d = solve_chain(system, factors, sp, B, lo) if factors is not None else None
         ds = None
         if d is None:
+            if system is not None:
+                stats["qr_solves"] = stats.get("qr_solves", 0) + 1
             g = graph(B, sp, lo, n)
             t2 = time.perf_counter()
             d, ds = solve(g, n, sp)
             del g
         del system, factors
         promise = model_decrease(B, d, ds, lo)
+        del B  # the line search builds its own
         t3 = time.perf_counter()
         stats["build_s"] += t1 - t0
         stats["graph_s"] += t2 - t1
@@ -658,6 +678,7 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         decreased = False
         for _ in range(8):
             xn = problem.retract(x, step * d, None if ds is None else step * ds, lo)
+            B_next = None  # memory: a refused trial's blocks go before the next trial's are built
             B_next = problem.blocks(xn, lo, hi, prior)
             c1 = cost(B_next)
             if c1 <= c0 * (1 + 1e-12):
@@ -679,7 +700,6 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
             else:
                 stats["converged"] = True
             break
-        del B
         x = xn
         stats["cost"] = c1
         dmax = step * rel
