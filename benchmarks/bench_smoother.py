@@ -175,12 +175,14 @@ def part_versus(base_tree: Path, repeat: int) -> None:
         for name, tree in trees.items():  # alternately, so both see the same machine load
             sol, summ = OUT / f"versus_{name}.mcap", OUT / f"versus_{name}.json"
             res[name].append(_cli_child(tree, ["smooth", str(log), "-o", str(sol), "--summary", str(summ)]))
+    for name in trees:
+        print(f"[versus] {name}: runs (wall s, CPU s, peak RSS MB): {[tuple(round(q, 1) for q in r) for r in res[name]]}",
+              flush=True)
     out = {}
     for name in trees:
         sol, summ, met = OUT / f"versus_{name}.mcap", OUT / f"versus_{name}.json", OUT / f"versus_{name}_metrics.json"
         _cli_child(ROOT, ["evaluate", str(log), str(sol), "--json", str(met)])
-        m = json.loads(met.read_text())
-        m = m.get("/solution/nav", m)
+        m = json.loads(met.read_text())["topics"]["/solution/nav"]
         s = json.loads(summ.read_text())
         r = np.array(res[name])
         out[name] = {"wall": float(np.median(r[:, 0])), "cpu": float(np.median(r[:, 1])), "rss": float(r[:, 2].max()),

@@ -18,15 +18,22 @@ last node's go to the last interval) into one ``gtsam.JacobianFactor``, so Pytho
 ``n`` factors rather than ``6 n``. Every column is multiplied by its scale (:class:`Space`) before
 GTSAM sees it, so that states in metres and in radians per second keep their precision.
 
-A static variable is carried by every node as a copy tied to the next node's (:func:`augment`),
-so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
+A plain chain (no static variable, every block on one node or on two neighbours) takes its
+Gauss-Newton steps from its normal equations, block-tridiagonal, accumulated from the rows and
+factored by block Cholesky in time order, with one iterative refinement from the rows
+(:func:`chain_system`, :func:`factor_chain`, :func:`solve_chain`, numba); an iteration whose
+refinement shows the step inaccurate (a condition number near the limit of the squared system),
+or whose information is not positive definite, goes to GTSAM's QR below, and so do the
+marginals. A static variable is carried by every node as a copy tied to the next node's
+(:func:`augment`), so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
 node, so the Bayes net is a chain and the marginal covariances follow by an O(n) backward
 recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no normal equations
 formed.
 
 :func:`gauss_newton` runs Gauss-Newton with a backtracking line search over the nodes
 ``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
-confirms it), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
+confirms it, unless a ``promise_tol`` on the linear model's promised decrease,
+:func:`model_decrease`, ends it at the first), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
 each step. :func:`marginalise` eliminates the oldest nodes of a fixed-lag window into one linear
 factor on the first node that stays, and :func:`fixed_lag` runs the window loop over a whole
 voyage with the problem's own optimisation of each window.
