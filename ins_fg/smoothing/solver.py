@@ -32,8 +32,8 @@ formed.
 
 :func:`gauss_newton` runs Gauss-Newton with a backtracking line search over the nodes
 ``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
-confirms it, unless a ``promise_tol`` on the linear model's promised decrease,
-:func:`model_decrease`, ends it at the first), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
+confirms it; a ``promise_tol`` on the linear model's promised decrease,
+:func:`model_decrease`, can end a nonlinear problem one iteration earlier), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
 each step. :func:`marginalise` eliminates the oldest nodes of a fixed-lag window into one linear
 factor on the first node that stays, and :func:`fixed_lag` runs the window loop over a whole
 voyage with the problem's own optimisation of each window.
@@ -59,9 +59,10 @@ STEP_TOL = 0.02
 """Converged when the largest step is below this many state scales."""
 REFINE_STEPS = 1
 """Iterative-refinement steps of the block-Cholesky solve of a chain (:func:`solve_chain`)."""
-CHOLESKY_STEP_TOL = 1e-4
-"""The block-Cholesky step is used when its last refinement changed it by at most this fraction
-of its largest entry (scaled coordinates); else GTSAM's QR solves that iteration."""
+CHOLESKY_ERROR_TOL = 1e-6
+"""The block-Cholesky step is used when its last refinement ``c`` was worth at most this much of
+the cost, ``|A c|^2 / 2`` (the error left then moves no state by more than ``sqrt(2e-6)``, 0.14 %,
+of its sigma); else GTSAM's QR solves that iteration."""
 
 
 class SolverError(InsFgError):
@@ -585,8 +586,8 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int) -> NDArray
     rows of ``blocks``, window from node ``lo``): the normal equations square the condition
     number (a plain solve of the navigation-grade strapdown problem is good to about 1e-4 of the
     step); one refinement brings it to about 1e-8 of the step (``tests/test_solver.py``: GTSAM's
-    QR as the reference). None when the last refinement's correction
-    exceeds :data:`CHOLESKY_STEP_TOL`: the caller takes GTSAM's QR instead."""
+    QR as the reference). None when the last refinement's correction was worth more than
+    :data:`CHOLESKY_ERROR_TOL` of the cost: the caller takes GTSAM's QR instead."""
     v = system[2]
     L, MT = factors
     scale = np.asarray(space.scale, float)
@@ -598,7 +599,15 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int) -> NDArray
             _apply_rows(r, k, A1, A2, two, scale, x)
         c = _solve_factored(L, MT, r)
         x += c
-    if not np.all(np.isfinite(x)) or np.max(np.abs(c)) > CHOLESKY_STEP_TOL * max(np.max(np.abs(x)), 1e-300):
+    if not np.all(np.isfinite(x)):
+        return None
+    # what the last correction was worth, |A c|^2 / 2: the size of the error left, in the metric
+    # of the posterior (near convergence the gradient A^T b is small and its rounding large
+    # relative to it, but not relative to the sigmas)
+    Hc = np.zeros_like(c)
+    for k, A1, A2, two, _b in _chain_rows(blocks, lo):
+        _apply_rows(Hc, k, A1, A2, two, scale, c)
+    if not 0.5 * float(np.sum(c * Hc)) <= CHOLESKY_ERROR_TOL:
         return None
     return x * scale[None, :]
 
