@@ -62,6 +62,14 @@ FILTER_IEKF_ITERATIONS = 4
 """Iterations of the forward filter's node update (an iterated EKF) when its attitude moves."""
 FILTER_RELINEARISE_ATT_RAD = 0.2 * np.pi / 180.0
 """... and at once, node by node, while its attitude correction exceeds this, rad."""
+STAGE1_PROMISE = 1.0
+"""Batch: the least-squares stage that precedes the robust one stops once a step was promised
+at most this decrease of the cost (:func:`.solver.model_decrease`: no state moved by more than
+1.4 of its sigma, and the next step, quadratically smaller, would not be seen in the robust
+weights; the robust stage goes on from there)."""
+FINAL_PROMISE = 1e-2
+"""... and the last stage once a step was promised at most this (no state moved by more than
+0.14 of its sigma; the next step, a fraction of that, is not worth a solve)."""
 
 
 def fill_imu_defaults(cfg: SmootherConfig, log: VoyageLog) -> tuple[SmootherConfig, str]:
@@ -1094,12 +1102,39 @@ class RawImuProblem:
         self.weights = Weights(p)
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
         self.seams: dict[int, State] = {}
+        self._unweighted = None  # (x, fix_active, blocks) of the last whole-voyage call
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
-        weights and active fixes."""
+        weights and active fixes.
+
+        For the whole voyage, the blocks at the last state asked for are kept unweighted, so
+        that reweighting at the same state (the robust stage's next iteration, at the line
+        search's accepted point; the marginals at the solution) only rescales the rows of the
+        fixes, heading and log by the square roots of their new weights."""
         w = self.weights
-        return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
+        if lo != 0 or hi != self.n_nodes or prior is not None:
+            return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
+        c = self._unweighted
+        if c is None or c[0] is not x or not np.array_equal(c[1], self.fix_active):
+            self._unweighted = c = None  # memory: the old blocks go before the new ones are built
+            p = self.p
+            ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
+            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior))
+            self._unweighted = c
+        sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
+              "log": np.sqrt(w.log)}
+        out = []
+        for kind, keys, As, b in c[2]:
+            if kind in sw:
+                f = sw[kind]
+                As, b = [A * f[:, None, None] for A in As], b * f[:, None]
+            out.append((kind, keys, As, b))
+        return out
+
+    def forget(self) -> None:
+        """Drop the blocks kept by :meth:`blocks` (memory)."""
+        self._unweighted = None
 
     def retract(self, x: State, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> State:
         """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``) applied."""
@@ -1221,15 +1256,18 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     # stage 1: least squares on the fixes that pass the forward filter's test
     progress.report("solve")
     prob.fix_active = fix_gate
-    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats)
+    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats,
+                            promise_tol=STAGE1_PROMISE if cfg.robust != "none" else FINAL_PROMISE)
     # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
     if cfg.robust != "none":
         prob.fix_active = np.ones(len(p.fixes["node"]), bool)
-        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
+        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats,
+                                promise_tol=FINAL_PROMISE)
     stats["fix_active"] = prob.fix_active
     t_c = time.perf_counter()
     progress.report("marginals")
     cov = solver.marginals(prob, x).nodes
+    prob.forget()
     stats["marginals_s"] = time.perf_counter() - t_c
     sol = make_solution(prob, x, cov, log, stats, noise_src)
     finish_summary(sol.summary, wall0)

@@ -18,15 +18,22 @@ last node's go to the last interval) into one ``gtsam.JacobianFactor``, so Pytho
 ``n`` factors rather than ``6 n``. Every column is multiplied by its scale (:class:`Space`) before
 GTSAM sees it, so that states in metres and in radians per second keep their precision.
 
-A static variable is carried by every node as a copy tied to the next node's (:func:`augment`),
-so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
+A plain chain (no static variable, every block on one node or on two neighbours) takes its
+Gauss-Newton steps from its normal equations, block-tridiagonal, accumulated from the rows and
+factored by block Cholesky in time order, with one iterative refinement from the rows
+(:func:`chain_system`, :func:`factor_chain`, :func:`solve_chain`, numba); an iteration whose
+refinement shows the step inaccurate (a condition number near the limit of the squared system),
+or whose information is not positive definite, goes to GTSAM's QR below, and so do the
+marginals. A static variable is carried by every node as a copy tied to the next node's
+(:func:`augment`), so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
 node, so the Bayes net is a chain and the marginal covariances follow by an O(n) backward
 recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no normal equations
 formed.
 
 :func:`gauss_newton` runs Gauss-Newton with a backtracking line search over the nodes
 ``[lo, hi)`` of a :class:`Problem`; a linear problem converges in one step (the second only
-confirms it), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
+confirms it; a ``promise_tol`` on the linear model's promised decrease,
+:func:`model_decrease`, can end a nonlinear problem one iteration earlier), and robust reweighting (IRLS) is the problem's ``update_weights`` called before
 each step. :func:`marginalise` eliminates the oldest nodes of a fixed-lag window into one linear
 factor on the first node that stays, and :func:`fixed_lag` runs the window loop over a whole
 voyage with the problem's own optimisation of each window.
@@ -37,6 +44,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -50,6 +58,12 @@ STALL_PROMISE = 1e-3
 than this fraction of the cost."""
 STEP_TOL = 0.02
 """Converged when the largest step is below this many state scales."""
+REFINE_STEPS = 1
+"""Iterative-refinement steps of the block-Cholesky solve of a chain (:func:`solve_chain`)."""
+CHOLESKY_ERROR_TOL = 1e-6
+"""The block-Cholesky step is used when its last refinement ``c`` was worth at most this much of
+the cost, ``|A c|^2 / 2`` (the error left then moves no state by more than ``sqrt(2e-6)``, 0.14 %,
+of its sigma); else GTSAM's QR solves that iteration."""
 
 
 class SolverError(InsFgError):
@@ -98,6 +112,25 @@ class Problem(Protocol):
 def cost(blocks: list) -> float:
     """Half the sum of squared whitened residuals."""
     return float(sum(0.5 * np.sum(b**2) for _, _, _, b in blocks))
+
+
+def model_decrease(blocks: list, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> float:
+    """The decrease of the cost that the linearised blocks promise for the step: ``cost(b) -
+    cost(b + A d)``, natural units (the same number as GTSAM's ``error`` of the Gaussian graph
+    at zero minus at the step, without a pass over the graph). Twice it is the step's squared
+    Mahalanobis length under the linear model's information, so every state moved by at most
+    ``sqrt(2 * decrease)`` of its marginal sigma."""
+    total = 0.0
+    for _, keys, As, b in blocks:
+        lin = b.copy()
+        for c, A in enumerate(As):
+            kc = keys[:, c]
+            if np.all(kc == STATIC):
+                lin += np.einsum("nrp,p->nr", A, d_static)
+            else:
+                lin += np.einsum("nrd,nd->nr", A, d_nodes[kc - lo])
+        total += 0.5 * (float(np.sum(b * b)) - float(np.sum(lin * lin)))
+    return total
 
 
 def _sep_factor(g, keys_row: NDArray, As_row: list, b_row: NDArray, space: Space, key_of) -> None:
@@ -345,6 +378,241 @@ def chain_covariances(bn, n: int, space: Space) -> Marginals:
     return Marginals(Pn[:, :d, :d].copy(), Pn[0, d:, d:].copy(), Pn[:, :d, d:].copy())
 
 
+# ----------------------------------------------------------------------------- the chain's normal equations
+@numba.njit(cache=True)
+def _accumulate(Hd, Ho, v, keys, A1, A2, two, b, scale):
+    """Add the rows ``b + A1 dx_k1 (+ A2 dx_k2)`` (``k2 = k1 + 1``) to the chain's information
+    ``Hd`` (node blocks), ``Ho`` (blocks ``k, k + 1``) and ``v = A^T b``, in scaled coordinates,
+    skipping the zero entries of each row (most rows touch a few states)."""
+    n, r, D = A1.shape
+    i1 = np.empty(D, np.int64)
+    a1 = np.empty(D)
+    i2 = np.empty(D, np.int64)
+    a2 = np.empty(D)
+    for q in range(n):
+        k1 = keys[q, 0]
+        k2 = keys[q, 1] if two else k1
+        for t in range(r):
+            m1 = 0
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    i1[m1] = c
+                    a1[m1] = A1[q, t, c] * scale[c]
+                    m1 += 1
+            m2 = 0
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        i2[m2] = c
+                        a2[m2] = A2[q, t, c] * scale[c]
+                        m2 += 1
+            bt = b[q, t]
+            for x in range(m1):
+                ax = a1[x]
+                v[k1, i1[x]] += ax * bt
+                for y in range(m1):
+                    Hd[k1, i1[x], i1[y]] += ax * a1[y]
+                for y in range(m2):
+                    Ho[k1, i1[x], i2[y]] += ax * a2[y]
+            for x in range(m2):
+                ax = a2[x]
+                v[k2, i2[x]] += ax * bt
+                for y in range(m2):
+                    Hd[k2, i2[x], i2[y]] += ax * a2[y]
+
+
+@numba.njit(cache=True)
+def _cholesky(S, L):
+    """Lower Cholesky factor of the symmetric ``S`` into ``L``; False if not positive definite."""
+    D = S.shape[0]
+    for j in range(D):
+        s = S[j, j]
+        for p in range(j):
+            s -= L[j, p] * L[j, p]
+        if not s > 0.0:
+            return False
+        ljj = np.sqrt(s)
+        L[j, j] = ljj
+        for i in range(j + 1, D):
+            s = S[i, j]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            L[i, j] = s / ljj
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@numba.njit(cache=True)
+def _forward(L, B):
+    """``L^-1 B`` for lower-triangular ``L`` and a (D, m) ``B`` (in place)."""
+    D, m = B.shape
+    for c in range(m):
+        for i in range(D):
+            s = B[i, c]
+            for p in range(i):
+                s -= L[i, p] * B[p, c]
+            B[i, c] = s / L[i, i]
+
+
+@numba.njit(cache=True)
+def _factor_chain(Hd, Ho, L, MT):
+    """Block Cholesky of the block-tridiagonal information: ``L[k]`` the node blocks,
+    ``MT[k] = L[k]^-1 Ho[k]`` (so that the block below the diagonal is ``MT[k]^T``); ``L`` and
+    ``MT`` may be ``Hd`` and ``Ho`` themselves (in place). Returns the first node whose block is
+    not positive definite, or -1."""
+    n, D, _ = Hd.shape
+    S = np.empty((D, D))
+    for k in range(n):
+        S[:, :] = Hd[k]
+        if k > 0:
+            M = MT[k - 1]
+            for i in range(D):
+                for j in range(i + 1):
+                    s = 0.0
+                    for p in range(D):
+                        s += M[p, i] * M[p, j]
+                    S[i, j] -= s
+                    S[j, i] = S[i, j]
+        if not _cholesky(S, L[k]):
+            return k
+        if k < n - 1:
+            MT[k] = Ho[k]
+            _forward(L[k], MT[k])
+    return -1
+
+
+@numba.njit(cache=True)
+def _solve_factored(L, MT, v):
+    """The chain's Gauss-Newton step ``-H^-1 v`` from :func:`_factor_chain` (scaled coordinates)."""
+    n, D, _ = L.shape
+    y = np.empty((n, D))
+    for k in range(n):
+        for i in range(D):
+            s = -v[k, i]
+            if k > 0:
+                for p in range(D):
+                    s -= MT[k - 1, p, i] * y[k - 1, p]
+            for p in range(i):
+                s -= L[k, i, p] * y[k, p]
+            y[k, i] = s / L[k, i, i]
+    x = np.empty((n, D))
+    for k in range(n - 1, -1, -1):
+        for i in range(D - 1, -1, -1):
+            s = y[k, i]
+            if k < n - 1:
+                for p in range(D):
+                    s -= MT[k, i, p] * x[k + 1, p]
+            for p in range(i + 1, D):
+                s -= L[k, p, i] * x[k, p]
+            x[k, i] = s / L[k, i, i]
+    return x
+
+
+@numba.njit(cache=True)
+def _apply_rows(out, keys, A1, A2, two, scale, x):
+    """Add ``A^T A x`` of the rows (as :func:`_accumulate` takes them) to ``out``, scaled
+    coordinates, skipping zero entries."""
+    n, r, D = A1.shape
+    for q in range(n):
+        k1 = keys[q, 0]
+        k2 = keys[q, 1] if two else k1
+        for t in range(r):
+            s = 0.0
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    s += A1[q, t, c] * scale[c] * x[k1, c]
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        s += A2[q, t, c] * scale[c] * x[k2, c]
+            if s == 0.0:
+                continue
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    out[k1, c] += A1[q, t, c] * scale[c] * s
+            if two:
+                for c in range(D):
+                    if A2[q, t, c] != 0.0:
+                        out[k2, c] += A2[q, t, c] * scale[c] * s
+
+
+def _chain_rows(blocks: list, lo: int):
+    """The blocks as :func:`_accumulate` takes them: ``(keys - lo, A1, A2, two, b)``."""
+    for _, keys, As, b in blocks:
+        if len(keys) == 0:
+            continue
+        two = keys.shape[1] == 2
+        A1 = np.ascontiguousarray(As[0], float)
+        yield (np.asarray(keys, np.int64) - lo, A1, np.ascontiguousarray(As[1], float) if two else A1, two,
+               np.ascontiguousarray(b, float))
+
+
+def chain_system(blocks: list, space: Space, lo: int, n: int):
+    """The normal equations of the blocks of window ``[lo, lo + n)`` as a block-tridiagonal
+    system in scaled coordinates, ``(Hd (n, D, D), Ho (n - 1, D, D), v (n, D))`` with
+    ``H = A^T A`` and ``v = A^T b``; None when the blocks are not a plain chain (a static
+    variable, a factor on two nodes that are not neighbours, no between block): those go
+    through GTSAM's QR (:func:`graph`)."""
+    if space.P or n < 2 or not any(kind == "between" for kind, _, _, _ in blocks):
+        return None
+    for _, keys, _, _ in blocks:
+        k = np.asarray(keys) - lo
+        if len(k) and (np.any(k < 0) or np.any(k >= n) or k.shape[1] > 2 or
+                       (k.shape[1] == 2 and np.any(k[:, 1] != k[:, 0] + 1))):
+            return None
+    D = space.D
+    Hd = np.zeros((n, D, D))
+    Ho = np.zeros((n - 1, D, D))
+    v = np.zeros((n, D))
+    scale = np.asarray(space.scale, float)
+    for k, A1, A2, two, b in _chain_rows(blocks, lo):
+        _accumulate(Hd, Ho, v, k, A1, A2, two, b, scale)
+    return Hd, Ho, v
+
+
+def factor_chain(system) -> tuple[NDArray, NDArray] | None:
+    """The block Cholesky factors ``(L, MT)`` of a :func:`chain_system`, in place of its ``Hd``
+    and ``Ho`` (memory), or None when the information is not positive definite (to rounding):
+    then GTSAM's QR decides."""
+    Hd, Ho, _ = system
+    if _factor_chain(Hd, Ho, Hd, Ho) >= 0:
+        return None
+    return Hd, Ho
+
+
+def solve_chain(system, factors, space: Space, blocks: list, lo: int) -> NDArray | None:
+    """The Gauss-Newton step of every node (natural units) from :func:`factor_chain`, with
+    :data:`REFINE_STEPS` steps of iterative refinement (the residual ``A^T (A x) + v`` from the
+    rows of ``blocks``, window from node ``lo``): the normal equations square the condition
+    number (a plain solve of the navigation-grade strapdown problem is good to about 1e-4 of the
+    step); one refinement brings it to about 1e-8 of the step (``tests/test_solver.py``: GTSAM's
+    QR as the reference). None when the last refinement's correction was worth more than
+    :data:`CHOLESKY_ERROR_TOL` of the cost: the caller takes GTSAM's QR instead."""
+    v = system[2]
+    L, MT = factors
+    scale = np.asarray(space.scale, float)
+    x = _solve_factored(L, MT, v)
+    c = np.zeros_like(x)
+    for _ in range(REFINE_STEPS):
+        r = v.copy()  # H x = -v: the residual, as a right-hand side "v"
+        for k, A1, A2, two, _b in _chain_rows(blocks, lo):
+            _apply_rows(r, k, A1, A2, two, scale, x)
+        c = _solve_factored(L, MT, r)
+        x += c
+    if not np.all(np.isfinite(x)):
+        return None
+    # what the last correction was worth, |A c|^2 / 2: the size of the error left, in the metric
+    # of the posterior (near convergence the gradient A^T b is small and its rounding large
+    # relative to it, but not relative to the sigmas)
+    Hc = np.zeros_like(c)
+    for k, A1, A2, two, _b in _chain_rows(blocks, lo):
+        _apply_rows(Hc, k, A1, A2, two, scale, c)
+    if not 0.5 * float(np.sum(c * Hc)) <= CHOLESKY_ERROR_TOL:
+        return None
+    return x * scale[None, :]
+
+
 def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
     """Marginal covariances of the nodes ``[lo, hi)`` at ``x``."""
     hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
@@ -359,7 +627,8 @@ def new_stats() -> dict:
 
 
 def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None, prior: Any = None,
-                 robust: bool = False, max_iterations: int = 20, stats: dict | None = None) -> Any:
+                 robust: bool = False, max_iterations: int = 20, stats: dict | None = None,
+                 promise_tol: float | None = None) -> Any:
     """Gauss-Newton with a backtracking line search over nodes ``[lo, hi)`` (the others fixed).
 
     Parameters
@@ -371,6 +640,10 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
     robust : bool, reweight (``problem.update_weights``) before every step.
     max_iterations : int
     stats : dict, updated in place (see :func:`new_stats`).
+    promise_tol : float, optional. Also converged once a step that decreased the cost had been
+        promised at most this decrease by the linear model (:func:`model_decrease`): the step moved
+        no state by more than ``sqrt(2 promise_tol)`` of its marginal sigma, and Gauss-Newton's
+        next step is smaller still. None: only the step-size and cost tests below.
 
     Returns
     -------
@@ -386,16 +659,33 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         return _linear(problem, x, lo, hi, prior, robust, max_iterations, stats)
     dmax = np.inf
     stats["converged"] = False
+    B_next = None
     for _ in range(max_iterations):
         if robust:
             problem.update_weights(x, lo, hi)
         t0 = time.perf_counter()
-        B = problem.blocks(x, lo, hi, prior)
+        # without reweighting, the blocks at the accepted step of the line search are this one's
+        B = B_next if B_next is not None and not robust else problem.blocks(x, lo, hi, prior)
+        B_next = None
         c0 = cost(B)
         t1 = time.perf_counter()
-        g = graph(B, sp, lo, n)
+        # a plain chain: its normal equations in scaled coordinates, by block Cholesky; else
+        # (a static variable, or not positive definite to rounding) GTSAM's QR
+        system = chain_system(B, sp, lo, n)
+        factors = factor_chain(system) if system is not None else None
         t2 = time.perf_counter()
-        d, ds, promise = solve(g, n, sp, with_model=True)
+        d = solve_chain(system, factors, sp, B, lo) if factors is not None else None
+        ds = None
+        if d is None:
+            if system is not None:
+                stats["qr_solves"] = stats.get("qr_solves", 0) + 1
+            g = graph(B, sp, lo, n)
+            t2 = time.perf_counter()
+            d, ds = solve(g, n, sp)
+            del g
+        del system, factors
+        promise = model_decrease(B, d, ds, lo)
+        del B  # the line search builds its own
         t3 = time.perf_counter()
         stats["build_s"] += t1 - t0
         stats["graph_s"] += t2 - t1
@@ -405,7 +695,9 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         decreased = False
         for _ in range(8):
             xn = problem.retract(x, step * d, None if ds is None else step * ds, lo)
-            c1 = cost(problem.blocks(xn, lo, hi, prior))
+            B_next = None  # memory: a refused trial's blocks go before the next trial's are built
+            B_next = problem.blocks(xn, lo, hi, prior)
+            c1 = cost(B_next)
             if c1 <= c0 * (1 + 1e-12):
                 decreased = True
                 break
@@ -428,7 +720,7 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         x = xn
         stats["cost"] = c1
         dmax = step * rel
-        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0):
+        if dmax < STEP_TOL or (c0 - c1) <= 1e-9 * max(c0, 1.0) or (promise_tol is not None and promise <= promise_tol):
             stats["converged"] = True
             break
     else:
