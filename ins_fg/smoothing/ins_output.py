@@ -1008,7 +1008,7 @@ def solve(pb: InsOutputProblem, cfg: Any, stats: dict) -> tuple[Any, sv.Marginal
         pb.fix_active = np.ones(len(pb.fixes["node"]), bool)
         x = sv.gauss_newton(pb, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
     t1 = time.perf_counter()
-    marg = sv.marginals(pb, x)
+    marg = sv.chain_marginals(sv.chain_eliminate(pb, x))  # windowed: the whole Bayes net is never held
     stats["marginals_s"] = time.perf_counter() - t1
     # a fix is used when it passed the gate (least squares) or keeps a weight under the robust kernel
     if cfg.robust != "none" and len(pb.fixes["node"]):

@@ -440,7 +440,8 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
             stats: dict) -> Any:
     """A problem whose residuals are affine in the state (``problem.linear``): one exact solve, no
     line search; under a robust kernel, iteratively reweighted solves until the step is below
-    :data:`STEP_TOL` state scales."""
+    :data:`STEP_TOL` state scales. Each solve is :func:`chain_eliminate` (the graph built and
+    eliminated a window at a time; ``graph_s`` counts both) and :func:`chain_step`."""
     n = hi - lo
     sp = problem.space
     stats["converged"] = False
@@ -448,14 +449,13 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
     for _ in range(max_iterations if robust else 1):
         if robust:
             problem.update_weights(x, lo, hi)
-        t0 = time.perf_counter()
-        B = problem.blocks(x, lo, hi, prior)
+        # the chain eliminated a window at a time (bounded memory), then back-substituted
         t1 = time.perf_counter()
-        g = graph(B, sp, lo, n)
+        cond = chain_eliminate(problem, x, lo, hi, prior)
         t2 = time.perf_counter()
-        d, ds = solve(g, n, sp)
+        d, ds = chain_step(cond)
+        del cond
         t3 = time.perf_counter()
-        stats["build_s"] += t1 - t0
         stats["graph_s"] += t2 - t1
         stats["solve_s"] += t3 - t2
         stats["iterations"] += 1
@@ -661,3 +661,149 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
         prior = marginalise(problem, x, lo, cut, prior, without_node(problem.blocks(x, lo, cut + 1, prior), cut))
         lo = cut
     return x, Marginals(cov, static, cross), {"windows": windows, "max_window_nodes": max_nodes}
+
+
+# ----------------------------------------------------------------------------- windowed chain elimination
+CHAIN_WINDOW_NODES = 1024
+"""Nodes per window of :func:`chain_eliminate`: GTSAM holds one window's graph at a time."""
+
+
+@dataclass
+class ChainConditionals:
+    """The Bayes net of a chain, as numpy arrays: the conditional of node ``k`` (scaled
+    coordinates ``y = x / scale``, with each node's copy of the static variable, :func:`augment`)
+    is ``R_k y_k + S_k y_{k+1} = d_k``; the last node's ``S`` is zero.
+
+    Attributes
+    ----------
+    R : (n, D, D) upper triangular. S : (n, D, D). d : (n, D).
+    space : Space, the problem's (not augmented) space.
+    """
+
+    R: NDArray
+    S: NDArray
+    d: NDArray
+    space: Space
+
+
+def _window_prior(A: NDArray, b: NDArray, key: int, space: Space):
+    """The remainder of a window's elimination (``|A y - b|`` on node ``key``, scaled and
+    augmented) as a prior block in natural units, for :meth:`Problem.blocks`."""
+    D = space.D
+    A_n = A[:, :D] / space.scale[None, :]
+    if not space.P:
+        blk = ("prior", np.array([[key]]), [A_n[None]], -b[None])
+    else:
+        A_s = A[:, D:] / space.static_scale[None, :]
+        blk = ("prior", np.array([[key, STATIC]]), [A_n[None], A_s[None]], -b[None])
+    return lambda x: blk
+
+
+def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None,
+                    window_nodes: int = CHAIN_WINDOW_NODES) -> ChainConditionals:
+    """QR elimination of the chain ``[lo, hi)`` in time order, one window of ``window_nodes`` at a
+    time: the same Bayes net as :func:`eliminate` of the whole :func:`graph` (to rounding), with
+    memory bounded by one window's graph plus the compact conditionals.
+
+    Each window ``[a, b)`` is the problem's blocks with the measurements of node ``b - 1`` left out
+    (:func:`without_node`); its nodes ``a .. b - 2`` are eliminated, and the factor left on node
+    ``b - 1`` is the prior of the next window ``[b - 1, ...)``, which has that node's measurements.
+    The problem's state ``x`` is the linearisation point of every window (a linear problem's
+    blocks are exact there).
+    """
+    import gtsam
+
+    hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
+    n = hi - lo
+    sp = problem.space
+    D = sp.D + sp.P
+    R = np.zeros((n, D, D))
+    S = np.zeros((n, D, D))
+    dv = np.zeros((n, D))
+    w = max(int(window_nodes), 2)
+    a, pr = lo, prior
+    while True:
+        b = min(a + w, hi)
+        last = b == hi
+        blocks = problem.blocks(x, a, b, pr)
+        if not last:
+            blocks = without_node(blocks, b - 1)
+        g = graph(blocks, sp, a, b - a)
+        del blocks
+        if last:
+            bn = g.eliminateSequential(gtsam.Ordering.NaturalGaussianFactorGraph(g), gtsam.EliminateQR)
+        else:
+            order = gtsam.Ordering()
+            for k in range(b - 1 - a):
+                order.push_back(k)
+            bn, rest = g.eliminatePartialSequential(order, gtsam.EliminateQR)
+        for i in range(bn.size()):
+            c = bn.at(i)
+            k = int(c.firstFrontalKey())
+            keys = [int(q) for q in c.keys()]
+            A, rhs = c.jacobian()
+            if A.shape[0] != D:
+                raise SolverError(f"internal: the conditional of node {a + k} has {A.shape[0]} rows, not {D}")
+            R[a - lo + k] = A[:, :D]
+            dv[a - lo + k] = rhs
+            if len(keys) > 1:
+                if keys != [k, k + 1]:
+                    raise SolverError(f"internal: node {a + k} is conditioned on {keys[1:]}, not on node {a + k + 1}")
+                S[a - lo + k] = A[:, D:2 * D]
+        del g, bn
+        if last:
+            break
+        jf = gtsam.JacobianFactor(rest)
+        keys = [int(q) for q in jf.keys()]
+        if keys != [b - 1 - a]:
+            raise SolverError(f"internal: the marginal after node {b - 2} is on {keys}, not on node {b - 1}")
+        A, rhs = jf.jacobian()
+        pr = _window_prior(A, rhs, b - 1, sp)
+        del rest, jf
+        a = b - 1
+    return ChainConditionals(R, S, dv, sp)
+
+
+def chain_step(cond: ChainConditionals) -> tuple[NDArray, NDArray | None]:
+    """Back-substitution of :func:`chain_eliminate`'s conditionals: the step of every node
+    (n, D) and of the static variable (P,) or None, natural units (as :func:`solve`)."""
+    from scipy.linalg import solve_triangular
+
+    sp = cond.space
+    n = len(cond.d)
+    y = np.zeros_like(cond.d)
+    y[n - 1] = solve_triangular(cond.R[n - 1], cond.d[n - 1])
+    for k in range(n - 2, -1, -1):
+        y[k] = solve_triangular(cond.R[k], cond.d[k] - cond.S[k] @ y[k + 1])
+    scale = np.r_[sp.scale, sp.static_scale] if sp.P else sp.scale
+    y *= scale[None, :]
+    ds = y[0, sp.D:].copy() if sp.P else None
+    return y[:, :sp.D], ds
+
+
+def chain_marginals(cond: ChainConditionals, block: int = 4096) -> Marginals:
+    """Marginal covariances from :func:`chain_eliminate`'s conditionals by the backward recursion
+    of :func:`chain_covariances`, ``P_k = R^-1 R^-T + G P_{k+1} G^T``, ``G = -R^-1 S``. The
+    conditionals' arrays are overwritten (``R`` by the covariances, ``S`` by ``R^-1 S``) ``block``
+    nodes at a time, so that no more than one extra block is held."""
+    sp = cond.space
+    R, S = cond.R, cond.S
+    n = len(R)
+    for a in range(0, n, block):
+        sl = slice(a, min(a + block, n))
+        Ri = np.linalg.inv(R[sl])
+        S[sl] = Ri @ S[sl]
+        R[sl] = Ri @ np.swapaxes(Ri, -1, -2)
+        del Ri
+    Pn, Gx = R, S
+    for k in range(n - 2, -1, -1):  # G = -Gx: the sign cancels in G P G^T
+        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
+    cond.S = Gx = S = None
+    sc = np.r_[sp.scale, sp.static_scale] if sp.P else sp.scale
+    Pn *= sc[None, :, None]
+    Pn *= sc[None, None, :]
+    cond.R = None
+    if not sp.P:
+        return Marginals(Pn)
+    d = sp.D
+    return Marginals(Pn[:, :d, :d].copy(), Pn[0, d:, d:].copy(), Pn[:, :d, d:].copy())
