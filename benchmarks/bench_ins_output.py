@@ -5,13 +5,24 @@ Levenberg-Marquardt on the same 10,000-node graph of Python custom factors.
 Run: ``.venv/bin/python benchmarks/bench_ins_output.py [--quick] [--repeat N] [--days30 PATH]``.
 Prints one line per figure; speed figures are medians of ``--repeat`` runs in this process.
 The 30-day log is simulated on first use (about 5 min) and kept at ``--days30``.
+
+``--part month --days30 PATH [--base TREE]`` (issue 13): the month-long INS-output figures, each
+in a fresh subprocess: the read of what ``ins-fg smooth`` reads and the smooth, timed apart, with
+the peak RSS of each (VmHWM, reset between them), then ``ins-fg smooth`` end to end (its peak
+RSS). With ``--base`` (a checkout of other code, e.g. ``git worktree add /tmp/base 600ea96``) the
+same is run with that code on the same log, and the two solutions are compared (largest
+difference of the means in sigmas, and of the sigmas relative).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
 import resource
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -168,15 +179,116 @@ def lm_versus_solver(path: Path, nodes: int) -> None:
               f"LM / ours = {lm / ours:.1f}x (goal >= 50)")
 
 
+_CHILD = r"""
+import dataclasses, json, sys, time
+import numpy as np
+from ins_fg.io.mcap_log import read_log
+from ins_fg.smoother import INPUT_TOPICS, SmootherConfig
+from ins_fg.smoothing.ins_output import smooth_ins_output
+
+
+def hwm_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+
+
+t0 = time.perf_counter()
+log = read_log(sys.argv[1], topics=list(INPUT_TOPICS))
+read_s, read_mb = time.perf_counter() - t0, hwm_mb()
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")
+t0 = time.perf_counter()
+sol = smooth_ins_output(log, SmootherConfig())
+smooth_s, smooth_mb = time.perf_counter() - t0, hwm_mb()
+out = {f.name: getattr(sol, f.name) for f in dataclasses.fields(sol) if isinstance(getattr(sol, f.name), np.ndarray)}
+out.update({"ie_" + k: v for k, v in sol.ins_errors.items()})
+np.savez(sys.argv[2], **out)
+print(json.dumps({"read_s": read_s, "read_peak_mb": read_mb, "smooth_s": smooth_s, "smooth_peak_mb": smooth_mb,
+                  "nodes": sol.summary["nodes"], "split": sol.summary["time_s"]}))
+"""
+
+_E2E = r"""
+import resource, subprocess, sys, time
+t0 = time.perf_counter()
+rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode
+print(rc, time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0)
+"""
+
+_PAIRS = [("r_e_m", "pos_sigma_ned_m"), ("v_e_mps", "vel_sigma_ned_mps"), ("gyro_bias_degph", "gyro_bias_sigma_degph"),
+          ("accel_bias_ug", "accel_bias_sigma_ug"), ("ie_dr_ned_m", "ie_dr_sigma_ned_m"),
+          ("ie_dv_ned_mps", "ie_dv_sigma_ned_mps"), ("ie_phi_ned_arcsec", "ie_phi_sigma_ned_arcsec")]
+
+
+def _run_tree(tree: Path, log: Path, npz: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    r = subprocess.run([sys.executable, "-c", _CHILD, str(log), str(npz)], env=env, capture_output=True, text=True,
+                       cwd=str(tree))
+    if r.returncode:
+        raise RuntimeError(f"{tree}: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _run_cli(tree: Path, log: Path, out: Path) -> tuple[int, float, float]:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    cmd = [sys.executable, "-c", _E2E, sys.executable, "-m", "ins_fg", "smooth", str(log), "-o", str(out)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(tree))
+    rc, wall, mb = r.stdout.split()
+    return int(rc), float(wall), float(mb)
+
+
+def compare(a_npz: Path, b_npz: Path) -> tuple[float, float]:
+    """Largest difference of the means in sigmas, and largest relative difference of the sigmas."""
+    a, b = np.load(a_npz), np.load(b_npz)
+    dm = ds = 0.0
+    for m, s in _PAIRS:
+        sig = np.maximum(a[s], 1e-300)
+        if m == "r_e_m":  # ECEF against NED sigmas: the norm of the difference over the smallest sigma
+            dm = max(dm, float(np.max(np.linalg.norm(a[m] - b[m], axis=1) / sig.min(axis=1))))
+        else:
+            dm = max(dm, float(np.max(np.abs(a[m] - b[m]) / sig)))
+        ds = max(ds, float(np.max(np.abs(a[s] - b[s]) / sig)))
+    return dm, ds
+
+
+def month(log: Path, base: Path | None) -> None:
+    print(f"# month: semi-analytic 30 d, 1 Hz INS output, 60 s nodes ({log}); each figure in a fresh process "
+          f"(2 shared cores: times vary with the load)")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_month_"))
+    trees = [("this", ROOT)] + ([("base", base)] if base else [])
+    res = {}
+    for name, tree in trees:
+        r = _run_tree(tree, log, tmp / f"{name}.npz")
+        res[name] = r
+        print(f"{name:5s} nodes {r['nodes']}  read {r['read_s']:6.1f} s (peak {r['read_peak_mb']:6.0f} MB)  "
+              f"smooth {r['smooth_s']:6.1f} s (peak while smoothing {r['smooth_peak_mb']:6.0f} MB)  "
+              f"split {json.dumps({k: round(v, 1) for k, v in r['split'].items()})}", flush=True)
+    for name, tree in trees:
+        rc, wall, mb = _run_cli(tree, log, tmp / f"{name}_sol.mcap")
+        print(f"{name:5s} ins-fg smooth end to end: exit {rc}, {wall:6.1f} s, peak RSS {mb:6.0f} MB", flush=True)
+    if base:
+        dm, ds = compare(tmp / "base.npz", tmp / "this.npz")
+        print(f"this against base: means differ by at most {dm:.2e} sigma, sigmas by at most {ds:.2e} relative")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="24 h accuracy, no 30-day run")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--tmp", default="/tmp/bench_ins_output")
     ap.add_argument("--days30", default=None, help="path of the 30-day log (simulated if missing)")
+    ap.add_argument("--part", choices=["all", "month"], default="all",
+                    help="month: the 30-day read and smooth in subprocesses (issue 13)")
+    ap.add_argument("--base", default=None, help="with --part month: a checkout of other code to run alike")
     a = ap.parse_args()
     tmp = Path(a.tmp)
     tmp.mkdir(parents=True, exist_ok=True)
+    if a.part == "month":
+        p = Path(a.days30) if a.days30 else tmp / "sa_30d.mcap"
+        if not p.exists():
+            simulate(scenario("semi_analytic", 24.0 * 30, 1.0), p)
+        month(p, Path(a.base) if a.base else None)
+        return
     accuracy(tmp, 24.0 if a.quick else 72.0)
     p3 = tmp / "sa_3d.mcap"
     if not a.quick:

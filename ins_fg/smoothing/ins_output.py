@@ -491,6 +491,7 @@ class InsOutputProblem:
             T = em.transport_matrix(self.inp)[node_in_g[kr]]
             u = dr.reset_inputs(self.tr, rt - t[0], dr.reset_jump(dpos_w, dvel_w, T, d))
         self.u = u
+        self.tr.A_mid = None  # only the reset inputs need it: (N, d, d) less to hold
         # the space: node scales and static scales
         nav_sig = self._nav_prior_sigma()
         xs, ts = dr.prior_sigmas(self.model, nav_sig)
@@ -541,7 +542,7 @@ class InsOutputProblem:
         tr = self.tr
         W = tr.W
         Ai = -W @ tr.Phi
-        Aj = W.copy()
+        Aj = W  # shared with the transitions (no block writes into its Jacobians)
         As = -W @ tr.Psi
         if self.clock:
             As = np.concatenate([As, np.zeros((len(W), W.shape[1], 1))], axis=2)
@@ -810,22 +811,20 @@ class InsOutputProblem:
                     by_node.setdefault(int(k), []).append((name, mm, j))
         for j, k in enumerate(fx["node"]):
             by_node.setdefault(int(k), []).append(("fix", fx, j))
-        # transition in scaled state: x_{k+1} = Phi x_k + Psi th + u + w, W^T W = Qd^-1
-        Phi_s = self.tr.Phi * (1.0 / self.space.scale)[None, :, None] * self.space.scale[None, None, :]
-        Psi_s = np.concatenate([self.tr.Psi, np.zeros((len(self.tr.Psi), d, p - self.lay.p))], axis=2) \
-            * (1.0 / self.space.scale)[None, :, None] * self.space.static_scale[None, None, :]
-        Qd_s = self.tr.Qd / self.space.scale[None, :, None] / self.space.scale[None, None, :]
-        u_s = self.u / self.space.scale[None, :]
+        # transition in scaled state: x_{k+1} = Phi x_k + Psi th + u + w, W^T W = Qd^-1 (scaled
+        # node by node: a month's (N, d, d) copies are not made)
+        isc, sc, ssc = 1.0 / self.space.scale, self.space.scale, self.space.static_scale
+        p0 = self.lay.p
         refused_run = 0
         F = np.eye(n)
         for k in range(self.n_nodes):
             if k > 0:
-                F[:d, :d] = Phi_s[k - 1]
-                F[:d, d:] = Psi_s[k - 1]
+                F[:d, :d] = self.tr.Phi[k - 1] * isc[:, None] * sc[None, :]
+                F[:d, d:d + p0] = self.tr.Psi[k - 1] * isc[:, None] * ssc[None, :p0]
                 m = F @ m
-                m[:d] += u_s[k - 1]
+                m[:d] += self.u[k - 1] / sc
                 P = F @ P @ F.T
-                P[:d, :d] += Qd_s[k - 1]
+                P[:d, :d] += self.tr.Qd[k - 1] / sc[:, None] / sc[None, :]
             for name, mm, j in by_node.get(k, []):
                 H = np.hstack([mm["A"][j] * self.space.scale[None, :], mm["As"][j] * self.space.static_scale[None, :]])
                 nu = -(mm["r0"][j] + H @ m)
