@@ -395,12 +395,19 @@ def expm_stack(M: NDArray) -> NDArray:
     A = M / (2.0 ** s)[..., None, None]
     E = np.broadcast_to(np.eye(M.shape[-1]), M.shape).copy()
     term = E.copy()
-    for k in range(1, 13):
-        term = term @ A / k
-        E = E + term
+    nxt = np.empty_like(E)
+    for k in range(1, 13):  # in place: the same arithmetic, without fresh (n, m, m) arrays per term
+        np.matmul(term, A, out=nxt)
+        nxt /= k
+        term, nxt = nxt, term
+        E += term
+    del term, nxt, A
     for j in range(int(s.max(initial=0))):
         sel = s > j
-        E[sel] = E[sel] @ E[sel]
+        if sel.all():
+            np.matmul(E, E.copy(), out=E)
+        else:
+            E[sel] = E[sel] @ E[sel]
     return E
 
 
