@@ -495,6 +495,10 @@ class _Collector:
         self.kind: dict[int, str | None] = {}           # id -> "json", "imu" or None (not read)
         self.metadata: dict[str, dict[str, str]] = {}
         self.json: dict[str, tuple[list[bytes], list[int]]] = {}
+        # long navigation topics, decoded NAV_BATCH messages at a time as they arrive:
+        # topic -> [(first message index, NavSeries or the LogError its decoding raised, log times)]
+        self.nav_batches: dict[str, list] = {}
+        self.nav_like: dict[str, bool] = {}
         self.schema_name: dict[str, str] = {}
         self.imu_blocks_hint = 0
         self.imu_samples_hint = 0
@@ -559,6 +563,8 @@ class _Collector:
             slot = self._json_slot(cid, topic)
             slot[0].append(buf[a:b])
             slot[1].append(log_time)
+            if len(slot[0]) > NAV_BATCH:
+                self._decode_nav(topic)
         else:
             self._imu_sink(topic)
             try:
@@ -574,6 +580,29 @@ class _Collector:
             slot = self.json[topic] = ([], [])
             self.schema_name[topic] = self.schemas.get(self.channels[cid][2], ("", ""))[0]
         return slot
+
+    def _decode_nav(self, topic: str) -> None:
+        """Decode a long navigation topic's messages :data:`NAV_BATCH` at a time as they arrive,
+        so that a month of 1 Hz output is never held as millions of raw messages. Their times are
+        checked against the start at the end (:func:`_nav_batched`), and so is any error a batch
+        raised, in the order the topic's messages come."""
+        parts, lts = self.json[topic]
+        like = self.nav_like.get(topic)
+        if like is None:  # asked once, while parts[0] is still the topic's first message
+            like = self.nav_like[topic] = (topic != "/fix" and self.schema_name.get(topic) != _FIX_SCHEMA
+                                           and _looks_like_nav(parts[0]))
+        if not like:
+            return
+        done = self.nav_batches.setdefault(topic, [])
+        while len(parts) > NAV_BATCH:
+            i0 = done[-1][0] + NAV_BATCH if done else 0
+            sub, lt = parts[:NAV_BATCH], lts[:NAV_BATCH]
+            del parts[:NAV_BATCH], lts[:NAV_BATCH]
+            try:
+                ns = _nav_batch(self.path, topic, sub, lt, i0)
+            except LogError as e:
+                ns = e
+            done.append((i0, ns, np.array(lt, np.int64)))
 
     def _imu_sink(self, topic: str) -> None:
         """Make the IMU sink on the first block; refuse blocks on a second topic."""
@@ -596,6 +625,8 @@ class _Collector:
             slot = self._json_slot(cid, topic)
             slot[0].extend([buf[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
             slot[1].extend(lts)
+            if len(slot[0]) > NAV_BATCH:
+                self._decode_nav(topic)
         else:
             self._imu_sink(topic)
             if self.imu.add_run(buf, starts, ends, log_times):
@@ -677,11 +708,19 @@ def _locate(buf: bytes, index: dict[int, NDArray]):
     parts = [(cid, ent) for cid, ent in index.items() if len(ent)]
     if not parts:
         return []
-    ent = np.concatenate([e for _, e in parts])
-    cids = np.repeat(np.array([c for c, _ in parts], np.int64), [len(e) for _, e in parts])
-    order = np.lexsort((ent[:, 1], cids))  # by channel, then offset
-    ent, cids = ent[order], cids[order]
-    off = ent[:, 1].astype(np.int64)
+    if len(parts) == 1:  # one channel asked for in this chunk (the usual case): no merge to sort
+        cid, ent = parts[0]
+        off = ent[:, 1].astype(np.int64)
+        if len(off) > 1 and np.any(off[1:] <= off[:-1]):
+            o = np.argsort(off, kind="stable")
+            ent, off = ent[o], off[o]
+        cids = np.full(len(off), cid, np.int64)
+    else:
+        ent = np.concatenate([e for _, e in parts])
+        cids = np.repeat(np.array([c for c, _ in parts], np.int64), [len(e) for _, e in parts])
+        order = np.lexsort((ent[:, 1], cids))  # by channel, then offset
+        ent, cids = ent[order], cids[order]
+        off = ent[:, 1].astype(np.int64)
     n = len(buf)
     if off.min() < 0 or off.max() + 9 + _MSG_HDR > n:
         return None
@@ -693,8 +732,10 @@ def _locate(buf: bytes, index: dict[int, NDArray]):
     if (np.any(hdr["opcode"] != _OP_MESSAGE) or np.any(hdr["channel_id"] != cids) or np.any(ln < _MSG_HDR)
             or end.max() > n or np.any(lt != ent[:, 0].astype(np.int64))):
         return None
-    cuts = np.cumsum([len(e) for _, e in sorted(parts)])[:-1]
     start = off + 9 + _MSG_HDR
+    if len(parts) == 1:
+        return [(int(parts[0][0]), lt, start, end)]
+    cuts = np.cumsum([len(e) for _, e in sorted(parts)])[:-1]
     return [(int(c[0]), t, a, b) for c, t, a, b in zip(np.split(cids, cuts), np.split(lt, cuts), np.split(start, cuts),
                                                        np.split(end, cuts))]
 
@@ -1020,6 +1061,28 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
     if type(None) in kinds:
         for i in np.nonzero(np.isnan(ts))[0].tolist():
             recs[i]["t_s"] = ts[i] = rel_s[i]
+    _check_t_s(path, topic, ts, lt, start, source, offset)
+    return ts
+
+
+def _finite_t_s(path: Path, topic: str, recs: list[dict], lt, offset: int = 0) -> NDArray:
+    """The records' ``t_s`` (s), NaN where a record has none; a value that is not a finite
+    number is refused by message (``offset``: the topic's messages before ``recs``)."""
+    vals = [r.get("t_s") for r in recs]
+    kinds = set(map(type, vals))
+    ts = np.array(vals, float) if kinds <= {float, int, type(None)} else None
+    if ts is None or not np.isfinite(ts).all():
+        for i, v in enumerate(vals):
+            if v is not None and not (type(v) in (int, float) and np.isfinite(v)):
+                raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lt[i]} ns: t_s = {v!r} "
+                               f"is not a finite number")
+    return ts
+
+
+def _check_t_s(path: Path, topic: str, ts: NDArray, lt: NDArray, start: int, source: str, offset: int = 0) -> None:
+    """Refuse the first ``t_s`` (s since the start) that is more than :data:`TIME_TOL_NS` off
+    its message's log time (``offset``: the topic's messages before these)."""
+    rel_s = (lt - start) / 1e9
     d_ns = (ts - rel_s) * 1e9
     bad = np.abs(d_ns) > TIME_TOL_NS
     if bad.any():
@@ -1027,7 +1090,6 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
                        lambda i: f"message {offset + i + 1} on {topic}: t_s = {float(ts[i])!r} s but its log time "
                                  f"{lt[i]} ns is "
                                  f"{rel_s[i]:.6f} s after the start {start} ns", source)
-    return ts
 
 
 def _fix_times(path: Path, topic: str, recs: list[dict], lt: NDArray) -> NDArray:
@@ -1143,10 +1205,11 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     fixes = None
     for topic in list(col.json):
         parts, lts = col.json.pop(topic)
-        if len(parts) > NAV_BATCH and topic != "/fix" and col.schema_name.get(topic) != _FIX_SCHEMA and \
-                _looks_like_nav(parts[0]):
-            log_times[topic] = np.array(lts, np.int64)
-            nav[topic] = _nav_batched(p, topic, parts, lts, start, source)
+        done = col.nav_batches.pop(topic, [])
+        if done or (len(parts) > NAV_BATCH and topic != "/fix" and col.schema_name.get(topic) != _FIX_SCHEMA and
+                    _looks_like_nav(parts[0])):
+            log_times[topic] = np.concatenate([b[2] for b in done] + [np.array(lts, np.int64)])
+            nav[topic] = _nav_batched(p, topic, parts, lts, start, source, done)
             continue
         recs = _decode_json(p, topic, parts, lts)
         lt = np.array(lts, np.int64)
@@ -1196,30 +1259,49 @@ def _looks_like_nav(part: bytes) -> bool:
     return isinstance(r, dict) and all(k in r for k in _NAV_KEYS)
 
 
-def _nav_batched(p: Path, topic: str, parts: list[bytes], lts: list[int], start: int, source: str) -> NavSeries:
-    """A long navigation topic decoded in batches of :data:`NAV_BATCH` messages."""
+def _nav_batch(p: Path, topic: str, sub: list[bytes], lts: list[int], i0: int) -> NavSeries:
+    """One batch of a long navigation topic (messages ``i0 + 1 ..``) as columns; ``t_s`` is NaN
+    where a record has none (it is given its log time, and checked, by :func:`_nav_batched`)."""
+    recs = _decode_json(p, topic, sub, lts, offset=i0)
+    t_s = _finite_t_s(p, topic, recs, lts, offset=i0)
+    try:
+        return _nav_from_records(recs, t_s)
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(f"{p}: {topic}: a navigation record in messages {i0 + 1} to {i0 + len(recs)} lacks a field "
+                       f"or has a bad one ({type(e).__name__}: {e})") from None
+
+
+def _nav_batched(p: Path, topic: str, parts: list[bytes], lts: list[int], start: int, source: str,
+                 done: list | None = None) -> NavSeries:
+    """A long navigation topic decoded in batches of :data:`NAV_BATCH` messages: ``done``, the
+    batches decoded while reading (:meth:`_Collector._decode_nav`), then ``parts``, the rest."""
+    batches = list(done or [])
+    i_rest = batches[-1][0] + NAV_BATCH if batches else 0
+    for k0 in range(0, len(parts), NAV_BATCH):
+        batches.append((i_rest + k0, None, parts[k0:k0 + NAV_BATCH], lts[k0:k0 + NAV_BATCH]))
+    parts.clear()
     cols: list[NavSeries] = []
-    n = len(parts)
-    for i0 in range(0, n, NAV_BATCH):
-        sub = parts[i0:i0 + NAV_BATCH]
-        lt = np.array(lts[i0:i0 + NAV_BATCH], np.int64)
-        recs = _decode_json(p, topic, sub, lts[i0:i0 + NAV_BATCH], offset=i0)
-        t_s = _relative_times(p, topic, recs, lt, start, source, offset=i0)
-        try:
-            ns = _nav_from_records(recs, t_s)
-        except (KeyError, TypeError, ValueError) as e:
-            raise LogError(f"{p}: {topic}: a navigation record in messages {i0 + 1} to {i0 + len(sub)} lacks a field "
-                           f"or has a bad one ({type(e).__name__}: {e})") from None
+    for b in batches:
+        i0, ns = b[0], b[1]
+        if len(b) == 4:  # not decoded yet
+            ns = _nav_batch(p, topic, b[2], b[3], i0)
+            lt = np.array(b[3], np.int64)
+        else:
+            lt = b[2]
+        if isinstance(ns, LogError):
+            raise ns
+        miss = np.isnan(ns.t_s)
+        if miss.any():
+            ns.t_s[miss] = (lt[miss] - start) / 1e9
+        _check_t_s(p, topic, ns.t_s, lt, start, source, offset=i0)
         if cols and set(ns.extra) != set(cols[0].extra):
-            raise LogError(f"{p}: {topic}: messages {i0 + 1} to {i0 + len(sub)} have the extra fields "
+            raise LogError(f"{p}: {topic}: messages {i0 + 1} to {i0 + len(ns)} have the extra fields "
                            f"{sorted(ns.extra)}, the earlier ones {sorted(cols[0].extra)}")
         cols.append(ns)
-        del recs
-    parts.clear()
+    batches.clear()
     cat = {k: np.concatenate([getattr(c, k) for c in cols]) for k in _NAV_KEYS}
     extra = {k: np.concatenate([c.extra[k] for c in cols]) for k in cols[0].extra}
     return NavSeries(**cat, extra=extra)
-
 
 def iter_records(f) -> Iterator[tuple]:
     """Messages and metadata in file order, streamed (so a truncated file reads up to the cut)."""
