@@ -764,17 +764,35 @@ def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None
     return ChainConditionals(R, S, dv, sp)
 
 
+def _back_substitute_py(R: NDArray, S: NDArray, d: NDArray, y: NDArray) -> None:
+    """``y_k = R_k^-1 (d_k - S_k y_k+1)`` from the last node back, into ``y`` (compiled by numba:
+    a Python loop of small triangular solves costs 20 us a node)."""
+    n, D = d.shape
+    for k in range(n - 1, -1, -1):
+        for i in range(D - 1, -1, -1):
+            acc = d[k, i]
+            if k < n - 1:
+                for j in range(D):
+                    acc -= S[k, i, j] * y[k + 1, j]
+            for j in range(i + 1, D):
+                acc -= R[k, i, j] * y[k, j]
+            y[k, i] = acc / R[k, i, i]
+
+
+try:
+    import numba as _numba
+
+    _back_substitute = _numba.njit(cache=True)(_back_substitute_py)
+except ImportError:  # pragma: no cover - numba is a dependency
+    _back_substitute = _back_substitute_py
+
+
 def chain_step(cond: ChainConditionals) -> tuple[NDArray, NDArray | None]:
     """Back-substitution of :func:`chain_eliminate`'s conditionals: the step of every node
     (n, D) and of the static variable (P,) or None, natural units (as :func:`solve`)."""
-    from scipy.linalg import solve_triangular
-
     sp = cond.space
-    n = len(cond.d)
     y = np.zeros_like(cond.d)
-    y[n - 1] = solve_triangular(cond.R[n - 1], cond.d[n - 1])
-    for k in range(n - 2, -1, -1):
-        y[k] = solve_triangular(cond.R[k], cond.d[k] - cond.S[k] @ y[k + 1])
+    _back_substitute(cond.R, cond.S, cond.d, y)
     scale = np.r_[sp.scale, sp.static_scale] if sp.P else sp.scale
     y *= scale[None, :]
     ds = y[0, sp.D:].copy() if sp.P else None
