@@ -271,14 +271,57 @@ def month(log: Path, base: Path | None) -> None:
         print(f"this against base: means differ by at most {dm:.2e} sigma, sigmas by at most {ds:.2e} relative")
 
 
+def _rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return float(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def fixed_lag_curve(log_path: Path, window_h: float, lag_h: float, every: int) -> None:
+    """RSS every ``every`` windows of solver.fixed_lag over the INS-output problem (least squares,
+    then the robust stage, in each window), after the whole-voyage problem is built."""
+    print(f"# fixed-lag memory curve: solver.fixed_lag over InsOutputProblem ({log_path}), window {window_h:g} h, "
+          f"lag {lag_h:g} h; the problem's per-node arrays (transitions, measurements) are the voyage's")
+    t0 = time.perf_counter()
+    log = read_log(log_path, topics=["/ins/nav", "/fix", "/ins/reset", "/log", "/heading"], with_imu=False)
+    print(f"read {time.perf_counter() - t0:.1f} s, RSS {_rss_mb():.0f} MB", flush=True)
+    cfg = SmootherConfig()
+    t0 = time.perf_counter()
+    pb = InsOutputProblem(log, cfg, InsOutputOptions())
+    gate = pb.gate_fixes()
+    every_fix = np.ones(len(pb.fixes["node"]), bool)
+    print(f"problem built ({pb.n_nodes} nodes) in {time.perf_counter() - t0:.1f} s, RSS {_rss_mb():.0f} MB", flush=True)
+    count = [0]
+    t1 = time.perf_counter()
+
+    def optimise(x, lo, hi, prior):
+        if count[0] % every == 0:
+            print(f"window {count[0]:5d} (nodes {lo}..{hi}, day {pb.node_t[lo] / 86400.0:5.1f}): RSS {_rss_mb():6.0f} MB, "
+                  f"{time.perf_counter() - t1:6.1f} s", flush=True)
+        count[0] += 1
+        pb.fix_active = gate
+        x = sv.gauss_newton(pb, x, lo=lo, hi=hi, prior=prior, max_iterations=cfg.max_iterations)
+        pb.fix_active = every_fix
+        return sv.gauss_newton(pb, x, lo=lo, hi=hi, prior=prior, robust=True, max_iterations=cfg.max_iterations)
+
+    x, marg, info = sv.fixed_lag(pb, pb.zero_state(), pb.node_t, window_h * 3600.0, lag_h * 3600.0, optimise)
+    print(f"done: {info['windows']} windows (at most {info['max_window_nodes']} nodes) in {time.perf_counter() - t1:.1f} s, "
+          f"RSS {_rss_mb():.0f} MB, peak {_peak_mb():.0f} MB")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="24 h accuracy, no 30-day run")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--tmp", default="/tmp/bench_ins_output")
     ap.add_argument("--days30", default=None, help="path of the 30-day log (simulated if missing)")
-    ap.add_argument("--part", choices=["all", "month"], default="all",
-                    help="month: the 30-day read and smooth in subprocesses (issue 13)")
+    ap.add_argument("--part", choices=["all", "month", "fixedlag"], default="all",
+                    help="month: the 30-day read and smooth in subprocesses; fixedlag: RSS along solver.fixed_lag "
+                         "over the INS-output problem of --days30 (issue 13)")
+    ap.add_argument("--window", type=float, default=24.0, help="with --part fixedlag: window, h")
+    ap.add_argument("--lag", type=float, default=12.0, help="with --part fixedlag: lag, h")
+    ap.add_argument("--every", type=int, default=5, help="with --part fixedlag: print RSS every N windows")
     ap.add_argument("--base", default=None, help="with --part month: a checkout of other code to run alike")
     a = ap.parse_args()
     tmp = Path(a.tmp)
@@ -288,6 +331,9 @@ def main() -> None:
         if not p.exists():
             simulate(scenario("semi_analytic", 24.0 * 30, 1.0), p)
         month(p, Path(a.base) if a.base else None)
+        return
+    if a.part == "fixedlag":
+        fixed_lag_curve(Path(a.days30) if a.days30 else tmp / "sa_30d.mcap", a.window, a.lag, a.every)
         return
     accuracy(tmp, 24.0 if a.quick else 72.0)
     p3 = tmp / "sa_3d.mcap"
