@@ -215,9 +215,10 @@ rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode
 print(rc, time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0)
 """
 
-_PAIRS = [("r_e_m", "pos_sigma_ned_m"), ("v_e_mps", "vel_sigma_ned_mps"), ("gyro_bias_degph", "gyro_bias_sigma_degph"),
-          ("accel_bias_ug", "accel_bias_sigma_ug"), ("ie_dr_ned_m", "ie_dr_sigma_ned_m"),
-          ("ie_dv_ned_mps", "ie_dv_sigma_ned_mps"), ("ie_phi_ned_arcsec", "ie_phi_sigma_ned_arcsec")]
+_PAIRS = [("gyro_bias_degph", "gyro_bias_sigma_degph"), ("accel_bias_ug", "accel_bias_sigma_ug"),
+          ("ie_dr_ned_m", "ie_dr_sigma_ned_m"), ("ie_dv_ned_mps", "ie_dv_sigma_ned_mps"),
+          ("ie_phi_ned_arcsec", "ie_phi_sigma_ned_arcsec"), ("ie_heading_error_deg", "ie_heading_error_sigma_deg")]
+"""Estimates (the INS errors and drifts, NED) and their sigmas, compared between two runs."""
 
 
 def _run_tree(tree: Path, log: Path, npz: Path) -> dict:
@@ -237,18 +238,18 @@ def _run_cli(tree: Path, log: Path, out: Path) -> tuple[int, float, float]:
     return int(rc), float(wall), float(mb)
 
 
-def compare(a_npz: Path, b_npz: Path) -> tuple[float, float]:
-    """Largest difference of the means in sigmas, and largest relative difference of the sigmas."""
+def compare(a_npz: Path, b_npz: Path) -> tuple[float, float, float]:
+    """Largest difference of the estimates in their sigmas, largest relative difference of the
+    sigmas (every sigma of the solution), and largest distance between the corrected positions, m."""
     a, b = np.load(a_npz), np.load(b_npz)
     dm = ds = 0.0
     for m, s in _PAIRS:
         sig = np.maximum(a[s], 1e-300)
-        if m == "r_e_m":  # ECEF against NED sigmas: the norm of the difference over the smallest sigma
-            dm = max(dm, float(np.max(np.linalg.norm(a[m] - b[m], axis=1) / sig.min(axis=1))))
-        else:
-            dm = max(dm, float(np.max(np.abs(a[m] - b[m]) / sig)))
-        ds = max(ds, float(np.max(np.abs(a[s] - b[s]) / sig)))
-    return dm, ds
+        dm = max(dm, float(np.max(np.abs(a[m] - b[m]) / sig)))
+    for s in a.files:
+        if "sigma" in s:
+            ds = max(ds, float(np.max(np.abs(a[s] - b[s]) / np.maximum(a[s], 1e-300))))
+    return dm, ds, float(np.max(np.linalg.norm(a["r_e_m"] - b["r_e_m"], axis=1)))
 
 
 def month(log: Path, base: Path | None) -> None:
@@ -267,8 +268,9 @@ def month(log: Path, base: Path | None) -> None:
         rc, wall, mb = _run_cli(tree, log, tmp / f"{name}_sol.mcap")
         print(f"{name:5s} ins-fg smooth end to end: exit {rc}, {wall:6.1f} s, peak RSS {mb:6.0f} MB", flush=True)
     if base:
-        dm, ds = compare(tmp / "base.npz", tmp / "this.npz")
-        print(f"this against base: means differ by at most {dm:.2e} sigma, sigmas by at most {ds:.2e} relative")
+        dm, ds, dr = compare(tmp / "base.npz", tmp / "this.npz")
+        print(f"this against base: the estimates (INS errors, drifts) differ by at most {dm:.2e} sigma, the sigmas by "
+              f"at most {ds:.2e} relative, the corrected positions by at most {dr:.2e} m")
 
 
 def _rss_mb() -> float:
