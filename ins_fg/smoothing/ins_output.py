@@ -1002,12 +1002,17 @@ def solve(pb: InsOutputProblem, cfg: Any, stats: dict) -> tuple[Any, sv.Marginal
     stats["gate_s"] = time.perf_counter() - t0
     x = pb.zero_state()
     pb.fix_active = gate.copy()
+    stats["keep_conditionals"] = True
     x = sv.gauss_newton(pb, x, max_iterations=cfg.max_iterations, stats=stats)
     if cfg.robust != "none":
         pb.fix_active = np.ones(len(pb.fixes["node"]), bool)
         x = sv.gauss_newton(pb, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
+    del stats["keep_conditionals"]
     t1 = time.perf_counter()
-    marg = sv.chain_marginals(sv.chain_eliminate(pb, x))  # windowed: the whole Bayes net is never held
+    # the last solve's conditionals (the weights and active fixes are still those it used): the
+    # windowed elimination, so the whole Bayes net is never held, and not done twice
+    cond = stats.pop("conditionals", None)
+    marg = sv.chain_marginals(cond if cond is not None else sv.chain_eliminate(pb, x))
     stats["marginals_s"] = time.perf_counter() - t1
     # a fix is used when it passed the gate (least squares) or keeps a weight under the robust kernel
     if cfg.robust != "none" and len(pb.fixes["node"]):

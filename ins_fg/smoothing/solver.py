@@ -441,7 +441,10 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
     """A problem whose residuals are affine in the state (``problem.linear``): one exact solve, no
     line search; under a robust kernel, iteratively reweighted solves until the step is below
     :data:`STEP_TOL` state scales. Each solve is :func:`chain_eliminate` (the graph built and
-    eliminated a window at a time; ``graph_s`` counts both) and :func:`chain_step`."""
+    eliminated a window at a time; ``graph_s`` counts both) and :func:`chain_step`. With
+    ``stats["keep_conditionals"]`` the last solve's conditionals are left in
+    ``stats["conditionals"]``: their ``R`` and ``S`` depend on the weights only, not on the state,
+    so :func:`chain_marginals` of them are the marginals at the result."""
     n = hi - lo
     sp = problem.space
     stats["converged"] = False
@@ -454,6 +457,8 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
         cond = chain_eliminate(problem, x, lo, hi, prior)
         t2 = time.perf_counter()
         d, ds = chain_step(cond)
+        if stats.get("keep_conditionals"):  # the marginals at the result need the same R and S
+            stats["conditionals"] = cond
         del cond
         t3 = time.perf_counter()
         stats["graph_s"] += t2 - t1
