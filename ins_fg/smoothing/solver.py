@@ -453,6 +453,7 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
         if robust:
             problem.update_weights(x, lo, hi)
         # the chain eliminated a window at a time (bounded memory), then back-substituted
+        stats.pop("conditionals", None)  # an earlier solve's: not held while the next is made
         t1 = time.perf_counter()
         cond = chain_eliminate(problem, x, lo, hi, prior)
         t2 = time.perf_counter()
