@@ -449,17 +449,19 @@ def _linear(problem: Problem, x: Any, lo: int, hi: int, prior: Any, robust: bool
     sp = problem.space
     stats["converged"] = False
     rel = np.inf
+    prev = None
     for _ in range(max_iterations if robust else 1):
         if robust:
             problem.update_weights(x, lo, hi)
         # the chain eliminated a window at a time (bounded memory), then back-substituted
-        stats.pop("conditionals", None)  # an earlier solve's: not held while the next is made
+        prev = stats.pop("conditionals", None) or prev  # an earlier solve's: its arrays are reused
         t1 = time.perf_counter()
-        cond = chain_eliminate(problem, x, lo, hi, prior)
+        cond = chain_eliminate(problem, x, lo, hi, prior, reuse=prev)
         t2 = time.perf_counter()
         d, ds = chain_step(cond)
         if stats.get("keep_conditionals"):  # the marginals at the result need the same R and S
             stats["conditionals"] = cond
+        prev = cond
         del cond
         t3 = time.perf_counter()
         stats["graph_s"] += t2 - t1
@@ -706,7 +708,8 @@ def _window_prior(A: NDArray, b: NDArray, key: int, space: Space):
 
 
 def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None,
-                    window_nodes: int = CHAIN_WINDOW_NODES) -> ChainConditionals:
+                    window_nodes: int = CHAIN_WINDOW_NODES, reuse: ChainConditionals | None = None
+                    ) -> ChainConditionals:
     """QR elimination of the chain ``[lo, hi)`` in time order, one window of ``window_nodes`` at a
     time: the same Bayes net as :func:`eliminate` of the whole :func:`graph` (to rounding), with
     memory bounded by one window's graph plus the compact conditionals.
@@ -715,7 +718,8 @@ def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None
     (:func:`without_node`); its nodes ``a .. b - 2`` are eliminated, and the factor left on node
     ``b - 1`` is the prior of the next window ``[b - 1, ...)``, which has that node's measurements.
     The problem's state ``x`` is the linearisation point of every window (a linear problem's
-    blocks are exact there).
+    blocks are exact there). ``reuse``: conditionals of the same chain whose arrays are
+    overwritten (fresh pages cost: a month's ``R`` and ``S`` are 0.3 GB).
     """
     import gtsam
 
@@ -723,9 +727,14 @@ def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None
     n = hi - lo
     sp = problem.space
     D = sp.D + sp.P
-    R = np.zeros((n, D, D))
-    S = np.zeros((n, D, D))
-    dv = np.zeros((n, D))
+    if reuse is not None and reuse.R is not None and reuse.S is not None and reuse.R.shape == (n, D, D):
+        R, S, dv = reuse.R, reuse.S, reuse.d  # every entry is written below but the last node's S
+        S[n - 1] = 0.0
+        reuse.R = reuse.S = None
+    else:
+        R = np.zeros((n, D, D))
+        S = np.zeros((n, D, D))
+        dv = np.zeros((n, D))
     w = max(int(window_nodes), 2)
     a, pr = lo, prior
     while True:
