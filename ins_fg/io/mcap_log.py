@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
 from dataclasses import dataclass, field
 from itertools import chain
 from operator import itemgetter
@@ -755,16 +756,19 @@ def _message_index(raw: bytes, base: int, offsets: dict[int, int], cids) -> dict
     return out
 
 
-_ZSTD = []
+_ZSTD = threading.local()
 
 
 def _zstd():
-    """One zstd decompressor, made on first use (making one per chunk costs)."""
-    if not _ZSTD:
+    """One zstd decompressor per thread, made on first use (making one per chunk costs; one
+    ``ZstdDecompressor`` must not be used by two threads at once: a study's threaded Dask workers
+    read logs side by side, and a shared one corrupted their chunks)."""
+    d = getattr(_ZSTD, "d", None)
+    if d is None:
         import zstandard
 
-        _ZSTD.append(zstandard.ZstdDecompressor())
-    return _ZSTD[0]
+        d = _ZSTD.d = zstandard.ZstdDecompressor()
+    return d
 
 
 def _chunk_data(body) -> bytes:
