@@ -12,6 +12,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,7 @@ from . import __version__, aiding, frames, imu
 from .errors import ScenarioError
 from .ins import strapdown
 from .ins.platform import PlatformINS, damping_gains
-from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, LogWriter
+from .io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, LogWriter, MemoryLog, VoyageLog
 from .modulation import EncoderModel, Modulation, TableEncoders
 from .scenario import LEVEL_PLATFORM_INS, NORTH_POINTING_MAX_LAT_DEG, PLATFORM_INS, Scenario
 from .sensors import build_accel, build_gyro
@@ -65,6 +66,9 @@ class SimulationResult:
     esg: dict | None = None
     """ESG INS: ``{"t_ns", "readouts": {...}, "truth": {...}}``, the ``/ins/esg`` and ``/truth/esg``
     fields at the nav rate (arrays), else None."""
+    log: VoyageLog | None = None
+    """The voyage log kept in memory (``simulate(..., in_memory=...)``), as :func:`ins_fg.read_log`
+    would read the written file; else None."""
 
 
 def build_truth(sc: Scenario, rng: np.random.Generator) -> Trajectory:
@@ -140,8 +144,9 @@ def _log_inputs(logm, sel: NDArray, dt_ns: int, k0: int) -> dict:
     return {"idx": idx.astype(np.int64), "vel_b_mps": vb, "t_ns": t}
 
 
-def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = False) -> SimulationResult:
-    """Run a scenario; optionally write its voyage log.
+def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = False,
+             in_memory: bool | Sequence[str] = False) -> SimulationResult:
+    """Run a scenario; optionally write its voyage log, or keep it in memory, or both.
 
     Parameters
     ----------
@@ -151,11 +156,17 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
         MCAP file to write (atomically).
     progress : bool
         Show a progress bar on stderr.
+    in_memory : bool or sequence of str
+        Keep the voyage log in memory (:class:`ins_fg.io.mcap_log.MemoryLog`) and return it as
+        ``result.log``: the :class:`VoyageLog` that :func:`ins_fg.read_log` gives for the file
+        written to ``out_path``, without encoding or decoding it. True keeps every topic; a
+        sequence of topics keeps only those (e.g. :data:`ins_fg.smoother.INPUT_TOPICS` and
+        ``"/truth/nav"``: what a study smooths and scores).
 
     Returns
     -------
     SimulationResult
-        Truth and INS solution at ``ins.nav_rate_hz``, the fixes, and a summary dict.
+        Truth and INS solution at ``ins.nav_rate_hz``, the fixes, a summary dict, and ``log``.
     """
     t_wall = time.perf_counter()
     root = np.random.default_rng(sc.seed)
@@ -206,9 +217,16 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
     block = max(block, max(out_every, 100))
     from tqdm import tqdm
 
-    writer = bar = None
+    writer = bar = mem = None
     try:  # from the moment the writer exists, any exception (Ctrl-C too) discards its file
-        writer = LogWriter(out_path, sc.start_ns) if out_path is not None else None
+        writers = []
+        if out_path is not None:
+            writers.append(LogWriter(out_path, sc.start_ns))
+        if in_memory is not False and in_memory is not None:
+            mem = MemoryLog(sc.start_ns, None if in_memory is True else list(in_memory),
+                            path=f"<in-memory log of scenario {sc.name!r}>")
+            writers.append(mem)
+        writer = writers[0] if len(writers) == 1 else (_Fanout(writers) if writers else None)
         table = TableEncoders(mod, EncoderModel.from_config(sc.ins), traj.duration_s, n_samples * dt_ns, r_table) \
             if (mod is not None and writer is not None) else None
         bar = tqdm(total=n_samples, unit="sample", unit_scale=True, disable=not progress, desc="simulate", leave=False)
@@ -342,7 +360,28 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
         esg_out = {"t_ns": np.concatenate([p["t_ns"] for p in esg_parts]),
                    **{part: {k_: np.concatenate([p[part][k_] for p in esg_parts]) for k_ in esg_parts[0][part]}
                       for part in ("readouts", "truth")}}
-    return SimulationResult(sc, truth, ins, fixes, summary, ins_state, reset_log, esg_out)
+    return SimulationResult(sc, truth, ins, fixes, summary, ins_state, reset_log, esg_out,
+                            mem.voyage_log() if mem is not None else None)
+
+
+class _Fanout:
+    """The same log calls to several writers (a file and an in-memory log)."""
+
+    def __init__(self, writers: list) -> None:
+        self.writers = writers
+
+    def __getattr__(self, name: str):
+        calls = [getattr(w, name) for w in self.writers]
+
+        def call(*args, **kwargs):
+            for c in calls:
+                c(*args, **kwargs)
+
+        return call
+
+    def abort(self, exc: BaseException) -> None:
+        for w in self.writers:
+            w.abort(exc)
 
 
 def _initial_esg(sc: Scenario, traj: Trajectory, accel, rng: np.random.Generator, out_dt_ns: int):
@@ -431,12 +470,16 @@ def _write_table(w: LogWriter, table: TableEncoders, t_hi: int) -> None:
 
 def _write_block(w: LogWriter, sc: Scenario, first: bool, t_lo: int, t_hi: int, fixes: aiding.Fixes,
                  logm, head, depth) -> None:
-    """Aiding messages whose times fall in ``(t_lo, t_hi]`` (``[0, t_hi]`` for the first block)."""
+    """Aiding messages whose times fall in ``(t_lo, t_hi]`` (``[0, t_hi]`` for the first block).
+
+    Every aiding time array is sorted, so the block is a slice (found by bisection: the cost
+    does not grow with the voyage's length)."""
     def sel(t):
-        return ((t > t_lo) | first) & (t <= t_hi)
+        return slice(0 if first else int(np.searchsorted(t, t_lo, side="right")),
+                     int(np.searchsorted(t, t_hi, side="right")))
 
     m = sel(fixes.t_ns)
-    if m.any():
+    if m.stop > m.start:
         w.write_fixes("/fix", fixes.t_ns[m], fixes.lat_rad[m] / DEG, fixes.lon_rad[m] / DEG, fixes.height_m[m],
                       fixes.cov_enu_m2()[m], fixes.kind)
         w.write_json("/truth/fix", "ins_fg.FixTruth", fixes.t_ns[m],

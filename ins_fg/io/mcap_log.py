@@ -1237,3 +1237,197 @@ def iter_records(f) -> Iterator[tuple]:
             yield ("msg", schemas.get(ch.schema_id), ch, record)
         elif isinstance(record, Metadata):
             yield ("meta", record.name, dict(record.metadata))
+
+
+class MemoryLog:
+    """A voyage log kept in memory: the writing side of :class:`LogWriter`, the reading side of
+    :func:`read_log`.
+
+    It takes the same ``write_*`` and ``add_metadata`` calls as :class:`LogWriter` and, after
+    :meth:`close`, :meth:`voyage_log` gives the :class:`VoyageLog` that :func:`read_log` would
+    return for the file the writer would have written, on the topics kept: the same arrays (the
+    JSON and IMU encodings are exact: floats round-trip, IMU counts are integers), the same JSON
+    records, metadata, time base and log times. Nothing is encoded or decoded, so a simulation
+    that hands its log straight to the smoother (:func:`ins_fg.simulate.simulate` with
+    ``in_memory``) skips writing and reading the file.
+
+    Parameters
+    ----------
+    start_ns : int
+        Voyage start as Unix time, ns.
+    topics : sequence of str, optional
+        Only these topics are kept (default: all), as :func:`read_log`'s ``topics``.
+    with_imu : bool
+        Keep ``/imu`` (if asked for by ``topics``).
+    path : str or Path
+        What :attr:`VoyageLog.path` says (messages name it); default ``<in-memory log>``.
+    """
+
+    def __init__(self, start_ns: int, topics=None, with_imu: bool = True, path: str | Path = "<in-memory log>") -> None:
+        self.path = Path(path)
+        self.start_ns = int(start_ns)
+        self._topics = None if topics is None else set(topics)
+        self._with_imu = bool(with_imu) and self._wanted("/imu")
+        self._meta: dict[str, dict[str, str]] = {START_RECORD: {"start_ns": str(self.start_ns),
+                                                               "start_utc": utc_iso(self.start_ns)}}
+        self._json: dict[str, list] = {}      # topic -> [(t_ns array, records or a function giving them)]
+        self._nav: dict[str, list] = {}       # topic -> [(t_ns, lat, lon, h, vel, rpy, extra)]
+        self._fix: dict[str, list] = {}       # topic -> [(t_ns, lat, lon, h, cov9, kinds)]
+        self._imu: list = []                  # [(t_ns, dtheta counts, dv counts, block start times)]
+        self._closed = False
+
+    def _wanted(self, topic: str) -> bool:
+        return self._topics is None or topic in self._topics
+
+    # --------------------------------------------------------------- the LogWriter calls
+    def write_json(self, topic: str, schema: str, t_ns: NDArray, records: list[dict]) -> None:
+        """Keep JSON records (one per time) on a topic (see :meth:`LogWriter.write_json`)."""
+        if self._wanted(topic):
+            self._json.setdefault(topic, []).append((np.array(t_ns, np.int64), [_plain(r) for r in records]))
+
+    def write_nav(self, topic: str, t_ns: NDArray, lat_deg: NDArray, lon_deg: NDArray, height_m: NDArray,
+                  vel_ned_mps: NDArray, rpy_deg: NDArray, extra: dict[str, NDArray] | None = None) -> None:
+        """Keep ``ins_fg.NavSolution`` samples (see :meth:`LogWriter.write_nav`)."""
+        if self._wanted(topic) and len(t_ns):
+            f = lambda x: np.array(x, float)  # noqa: E731 - a copy: the caller may reuse its arrays
+            self._nav.setdefault(topic, []).append((np.array(t_ns, np.int64), f(lat_deg), f(lon_deg), f(height_m),
+                                                    f(vel_ned_mps).reshape(-1, 3), f(rpy_deg).reshape(-1, 3),
+                                                    {k: f(v) for k, v in (extra or {}).items()}))
+
+    def write_ins_state(self, t_ns: NDArray, fields: dict[str, NDArray], topic: str = "/ins/state") -> None:
+        """Keep ``ins_fg.InsState`` samples (records are made when :meth:`voyage_log` is called)."""
+        if self._wanted(topic) and len(t_ns):
+            cols = {k: np.array(v) for k, v in fields.items() if k != "t_ns"}
+            t = np.array(t_ns, np.int64)
+
+            def records(t=t, cols=cols):
+                t_s = t / 1e9
+                lists = {k: v.tolist() for k, v in cols.items()}
+                return [{"t_s": float(t_s[i]), **{k: x[i] for k, x in lists.items()}} for i in range(len(t))]
+
+            self._json.setdefault(topic, []).append((t, records))
+
+    def write_table(self, topic: str, t_ns: NDArray, mode: str, angles_deg: NDArray) -> None:
+        """Keep ``ins_fg.TableAngles`` samples (see :meth:`LogWriter.write_table`)."""
+        if self._wanted(topic) and len(t_ns):
+            t_s = np.asarray(t_ns, np.int64) / 1e9
+            a = np.asarray(angles_deg, float).tolist()
+            self.write_json(topic, "ins_fg.TableAngles", t_ns,
+                            [{"t_s": float(t_s[i]), "mode": mode, "angles_deg": a[i]} for i in range(len(t_s))])
+
+    def write_fixes(self, topic: str, t_ns: NDArray, lat_deg: NDArray, lon_deg: NDArray, height_m: NDArray,
+                    cov_enu_m2: NDArray, kind: list[str] | str) -> None:
+        """Keep ``foxglove.LocationFix`` samples (see :meth:`LogWriter.write_fixes`)."""
+        if not (self._wanted(topic) and len(t_ns)):
+            return
+        n = len(t_ns)
+        kinds = [kind] * n if isinstance(kind, str) else list(kind)
+        if topic != "/fix":  # read_log keeps only /fix as arrays; other fix topics are records
+            cov = np.asarray(cov_enu_m2, float).reshape(n, 9)
+            recs = []
+            for i, tn in enumerate(t_ns):
+                a = self.start_ns + int(tn)
+                recs.append({"timestamp": {"sec": a // 1_000_000_000, "nsec": a % 1_000_000_000}, "frame_id": kinds[i],
+                             "latitude": float(lat_deg[i]), "longitude": float(lon_deg[i]), "altitude": float(height_m[i]),
+                             "position_covariance": cov[i].tolist(), "position_covariance_type": 2})
+            self.write_json(topic, _FIX_SCHEMA, t_ns, recs)
+            return
+        self._fix.setdefault(topic, []).append((np.array(t_ns, np.int64), np.array(lat_deg, float),
+                                                np.array(lon_deg, float), np.array(height_m, float),
+                                                np.array(cov_enu_m2, float).reshape(n, 3, 3), kinds))
+
+    def write_imu(self, t_ns: NDArray, dtheta_counts: NDArray, dv_counts: NDArray, block: int | None = None) -> None:
+        """Keep IMU samples (counts); the log times are those of :meth:`LogWriter.write_imu`'s blocks."""
+        if not (self._with_imu and len(t_ns)):
+            return
+        if block is None:
+            dt_ns = int(t_ns[1] - t_ns[0]) if len(t_ns) > 1 else 1_000_000_000
+            block = int(min(max(1, 1_000_000_000 // max(dt_ns, 1)), 65535))
+        t = np.array(t_ns, np.int64)
+        self._imu.append((t, np.array(dtheta_counts, np.int32), np.array(dv_counts, np.int32), t[::block].copy()))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Add a metadata record (string to string)."""
+        self._meta[name] = {k: str(v) for k, v in data.items()}
+
+    def close(self) -> None:
+        """Finish the log (:meth:`voyage_log` may be called from now on)."""
+        self._closed = True
+
+    def abort(self, exc: BaseException) -> None:
+        """Drop everything kept."""
+        self._json.clear()
+        self._nav.clear()
+        self._fix.clear()
+        self._imu.clear()
+        self._closed = False
+
+    # --------------------------------------------------------------- the read_log side
+    def voyage_log(self) -> VoyageLog:
+        """The log as :func:`read_log` would return it (on the topics kept).
+
+        Raises
+        ------
+        LogError
+            Before :meth:`close`, or for records whose ``t_s`` disagrees with their time.
+        """
+        if not self._closed:
+            raise LogError(f"{self.path}: the in-memory log is not closed yet")
+        start = self.start_ns
+        _, source = _time_base_of(self._meta, start)
+        log_times: dict[str, NDArray] = {}
+        nav: dict[str, NavSeries] = {}
+        json_recs: dict[str, list[dict]] = {}
+        for topic, parts in self._nav.items():
+            t = np.concatenate([p[0] for p in parts])
+            log_times[topic] = start + t
+            cat = [np.concatenate([p[i] for p in parts]) for i in range(1, 6)]
+            extra = {k: np.concatenate([p[6][k] for p in parts]) for k in parts[0][6]}
+            nav[topic] = NavSeries(t / 1e9, *cat, extra=extra)
+        for topic, parts in self._json.items():
+            t = np.concatenate([p[0] for p in parts])
+            recs = [r for p in parts for r in (p[1]() if callable(p[1]) else p[1])]
+            log_times[topic] = start + t
+            if recs and all(k in recs[0] for k in _NAV_KEYS):
+                nav[topic] = _nav_from_records(recs, _relative_times(self.path, topic, recs, start + t, start, source))
+                continue
+            _relative_times(self.path, topic, recs, start + t, start, source)
+            json_recs[topic] = recs
+        fixes = None
+        for topic, parts in self._fix.items():
+            t = np.concatenate([p[0] for p in parts])
+            log_times[topic] = start + t
+            fixes = {"t_s": t / 1e9, "lat_deg": np.concatenate([p[1] for p in parts]),
+                     "lon_deg": np.concatenate([p[2] for p in parts]), "height_m": np.concatenate([p[3] for p in parts]),
+                     "cov_enu_m2": np.concatenate([p[4] for p in parts]),
+                     "kind": np.array([k for p in parts for k in p[5]])}
+        imu = (None, None, None)
+        if self._imu:
+            t = np.concatenate([p[0] for p in self._imu])
+            th = np.concatenate([p[1] for p in self._imu]) * Q_DTHETA_RAD
+            dv = np.concatenate([p[2] for p in self._imu]) * Q_DV_MPS
+            log_times["/imu"] = start + np.concatenate([p[3] for p in self._imu])
+            imu = (t, th, dv)
+        meta = {k: dict(v) for k, v in self._meta.items()}
+        return VoyageLog(self.path, start, meta, nav, fixes, *imu, json_recs, [], source, log_times)
+
+
+def _plain(rec: dict) -> dict:
+    """A record with numpy scalars and arrays at its top level made plain Python (as JSON gives them back)."""
+    for k, v in rec.items():
+        if isinstance(v, np.generic):
+            rec[k] = v.item()
+        elif isinstance(v, np.ndarray):
+            rec[k] = v.tolist()
+    return rec
+
+
+def _time_base_of(metadata: dict[str, dict[str, str]], start_ns: int) -> tuple[int, str]:
+    """The start and the metadata record it comes from, as :func:`read_log` picks them."""
+    for name in START_METADATA:
+        v = metadata.get(name, {}).get("start_ns")
+        if v is not None:
+            if int(v) != start_ns:
+                raise LogError(f"metadata {name}/start_ns = {v} but the log starts at {start_ns} ns")
+            return start_ns, name
+    return start_ns, "argument"
