@@ -5,8 +5,8 @@ Run: ``.venv/bin/python benchmarks/bench_study.py --part reset|agreement|dask [-
 
 * ``reset``: a semi-analytic INS on the default route, ``--hours`` (72), ``--runs`` (20), fix
   intervals 1, 2, 4, 8 and 12 h, 2 local workers; prints the wall time (the issue asks for
-  <= 5 min) and the table. The smoothed rows stay unavailable until ``ins_fg.smooth`` takes
-  platform-INS logs; then the line "smoothed below reset at every interval" is checked.
+  <= 5 min), the per-run times (one run = one seed, every interval), the table and whether the
+  smoothed RMS lies below the reset RMS at every interval.
 * ``agreement``: covariance against 200 runs of the linear model and 30 of the nonlinear
   simulator, strapdown and semi-analytic, every source, every reported hour (ratio range).
 * ``dask``: the same runs on a ``distributed.LocalCluster`` of 1 and of 2 worker processes (one
@@ -31,23 +31,32 @@ from ins_fg.study.executor import RunSpec  # noqa: E402
 
 
 def part_reset(hours: float, runs: int, rate: float) -> None:
+    import json
+
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         r = reset_interval("default", Path(d) / "ri", StudyOptions(runs=runs, hours=hours, rate_hz=rate, workers=2,
                                                                   ins="semi_analytic", intervals_h=[1, 2, 4, 8, 12],
                                                                   progress=True))
         wall = time.perf_counter() - t0
+        run_walls = [json.loads(p.read_text())["wall_s"] for p in sorted((Path(d) / "ri" / "runs").glob("*.json"))]
     print(f"semi-analytic reset-interval study: {hours:g} h, {runs} runs, 5 intervals, 2 workers: {wall:.1f} s "
           f"({'within' if wall <= 300 else 'over'} the 5 min target)")
+    if run_walls:
+        w = np.asarray(run_walls)
+        print(f"per run (one seed, every interval: 1 free voyage, 5 smoothings, 5 reset voyages): mean {w.mean():.1f} s, "
+              f"min {w.min():.1f} s, max {w.max():.1f} s; sum {w.sum():.0f} s over 2 workers "
+              f"(on an otherwise idle machine the study takes about sum / 2 = {w.sum() / 2:.0f} s if each run's "
+              f"time was its own; other load on the cores inflates both)")
     for row in r.results:
         print(f"  {row['interval_h']:>5g} h {row['method']:<9} rms {row['rms_m'] or float('nan'):>10.1f} m  "
               f"p95 {row['p95_m'] or float('nan'):>10.1f} m  max {row['max_m'] or float('nan'):>10.1f} m  {row['note'][:60]}")
     by = {(x["interval_h"], x["method"]): x for x in r.results}
     if all(by[(i, "smoothed")]["rms_m"] is not None for i in (1, 2, 4, 8, 12)):
         ok = all(by[(i, "smoothed")]["rms_m"] < by[(i, "reset")]["rms_m"] for i in (1, 2, 4, 8, 12))
-        print(f"smoothed below reset at every interval: {ok}")
+        print(f"smoothed below reset (RMS) at every interval: {ok}")
     else:
-        print("smoothed: unavailable for this INS type today (see the notes)")
+        print("smoothed: unavailable for this INS type (see the notes)")
 
 
 def part_agreement(hours: float, runs: int, rate: float) -> None:

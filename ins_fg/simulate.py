@@ -83,6 +83,43 @@ def build_truth(sc: Scenario, rng: np.random.Generator) -> Trajectory:
     return generate(route, sea, sc.duration_s, knot_s=10.0)
 
 
+def _streams(sc: Scenario) -> dict[str, np.random.Generator]:
+    """The simulator's random streams, by name, all spawned from ``scenario.seed`` in a fixed order
+    (a stream added later is spawned after the older ones, so they draw as before)."""
+    root = np.random.default_rng(sc.seed)
+    names = ("sea", "gyro", "accel", "fix", "log", "heading", "depth")
+    out = dict(zip(names, root.spawn(7)))
+    out["pickoff"], out["vel_ref"] = root.spawn(2)
+    (out["table"],) = root.spawn(1)
+    (out["esg"],) = root.spawn(1)  # ESG INS drift and pick-offs
+    (out["fix_vertical"],) = root.spawn(1)  # fix altitude errors
+    return out
+
+
+def truth_of(sc: Scenario) -> Trajectory:
+    """The true trajectory :func:`simulate` follows for this scenario (its seed's sea-state phases)."""
+    return build_truth(sc, _streams(sc)["sea"])
+
+
+def fixes_of(sc: Scenario, traj: Trajectory | None = None) -> aiding.Fixes:
+    """The fixes :func:`simulate` draws for this scenario, exactly (the same streams of its seed).
+
+    Parameters
+    ----------
+    sc : Scenario
+    traj : Trajectory, optional
+        :func:`truth_of` ``(sc)`` (passed in when it is at hand: building it is the costly part).
+
+    Notes
+    -----
+    The fixes depend only on the route, the seed and ``[fixes]``: a study that varies the fix
+    interval can run the free-inertial INS once and take each interval's fixes from here.
+    """
+    st = _streams(sc)
+    traj = build_truth(sc, st["sea"]) if traj is None else traj
+    return aiding.generate_fixes(traj, sc.fixes, sc.dt_ns, st["fix"], st["fix_vertical"])
+
+
 def _initial_ins_state(sc: Scenario, traj: Trajectory, C_bs0: NDArray) -> NDArray:
     """INS state at t = 0: the truth plus the ``[init]`` errors.
 
@@ -169,13 +206,10 @@ def simulate(sc: Scenario, out_path: str | Path | None = None, progress: bool = 
         Truth and INS solution at ``ins.nav_rate_hz``, the fixes, a summary dict, and ``log``.
     """
     t_wall = time.perf_counter()
-    root = np.random.default_rng(sc.seed)
-    r_sea, r_gyro, r_accel, r_fix, r_log, r_head, r_depth = root.spawn(7)
-    r_pick, r_vref = root.spawn(2)
-    (r_table,) = root.spawn(1)  # spawned after the others, so they draw as before
-    (r_esg,) = root.spawn(1)  # ESG INS drift and pick-offs: after every older stream
-    (r_fix_v,) = root.spawn(1)  # fix altitude errors: after every older stream
-    traj = build_truth(sc, r_sea)
+    st = _streams(sc)
+    r_gyro, r_accel, r_fix, r_log, r_head, r_depth = (st[k] for k in ("gyro", "accel", "fix", "log", "heading", "depth"))
+    r_pick, r_vref, r_table, r_esg, r_fix_v = (st[k] for k in ("pickoff", "vel_ref", "table", "esg", "fix_vertical"))
+    traj = build_truth(sc, st["sea"])
     _check_route_for_azimuth(sc, traj)
     platform = sc.ins.type in PLATFORM_INS
     dt_ns = sc.dt_ns

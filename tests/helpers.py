@@ -53,3 +53,34 @@ def node_errors(sol, log):
     e = frames.error_ned_m(sol.r_e_m[i2], r_true)
     dpsi = (sol.geodetic()[4][i2, 2] - tr.rpy_deg[i1, 2] + 180.0) % 360.0 - 180.0
     return e, i2, dpsi
+
+
+NAV_FIELDS = ("t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps", "rpy_deg")
+
+
+def assert_same_log(a, b) -> None:
+    """Two VoyageLogs hold the same data (the path aside)."""
+    assert sorted(a.nav) == sorted(b.nav)
+    for k in a.nav:
+        for f in NAV_FIELDS:
+            np.testing.assert_array_equal(getattr(a.nav[k], f), getattr(b.nav[k], f), err_msg=f"{k} {f}")
+        assert sorted(a.nav[k].extra) == sorted(b.nav[k].extra)
+        for f in a.nav[k].extra:
+            np.testing.assert_array_equal(a.nav[k].extra[f], b.nav[k].extra[f], err_msg=f"{k} {f}")
+    assert (a.fixes is None) == (b.fixes is None)
+    if a.fixes is not None:
+        assert sorted(a.fixes) == sorted(b.fixes)
+        for k in a.fixes:
+            np.testing.assert_array_equal(a.fixes[k], b.fixes[k], err_msg=f"/fix {k}")
+    for f in ("imu_t_ns", "imu_dtheta_rad", "imu_dv_mps"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert (x is None) == (y is None), f
+        if x is not None:
+            assert x.dtype == y.dtype, f
+            np.testing.assert_array_equal(x, y, err_msg=f)
+    assert a.json_topics == b.json_topics
+    assert a.metadata == b.metadata
+    assert (a.start_ns, a.start_source, a.warnings) == (b.start_ns, b.start_source, b.warnings)
+    assert sorted(a.log_time_ns) == sorted(b.log_time_ns)
+    for k in a.log_time_ns:
+        np.testing.assert_array_equal(a.log_time_ns[k], b.log_time_ns[k], err_msg=f"log times {k}")

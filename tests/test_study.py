@@ -90,7 +90,7 @@ def test_reset_interval_outputs_consistent_and_resume(tmp_path):
     d = tmp_path / "ri"
     opts = StudyOptions(runs=2, intervals_h=[0.25, 0.5], hours=1.0, rate_hz=5.0, seed=4)
     r = reset_interval("default", d, opts)
-    assert r.execution.executed == 4 and r.execution.reused == 0
+    assert r.execution.executed == 2 and r.execution.reused == 0  # one run per seed, every interval
     data = json.loads((d / "study.json").read_text())
     assert data["kind"] == "reset-interval" and data["complete"]
     assert data["run_seeds"] == r.data["run_seeds"] and len(set(data["run_seeds"])) == 2
@@ -117,8 +117,8 @@ def test_reset_interval_outputs_consistent_and_resume(tmp_path):
         assert ans[m] == (max(ok) if ok else None)
     assert data["notes"][0].startswith("answer: ")
     # the numbers are recomputable from the stored runs
-    run = json.loads((d / "runs" / "ri-0.5h-r0.json").read_text())["result"]
-    run1 = json.loads((d / "runs" / "ri-0.5h-r1.json").read_text())["result"]
+    run = json.loads((d / "runs" / "ri-r0.json").read_text())["result"]["intervals"]["0.5h"]
+    run1 = json.loads((d / "runs" / "ri-r1.json").read_text())["result"]["intervals"]["0.5h"]
     h = np.concatenate([run["reset"]["h_m"], run1["reset"]["h_m"]])
     assert by[(0.5, "reset")]["rms_m"] == pytest.approx(np.sqrt(np.mean(h**2)), rel=1e-9)
     # the CSV holds the same table
@@ -130,11 +130,40 @@ def test_reset_interval_outputs_consistent_and_resume(tmp_path):
     _index_refs_exist(d)
     # resume: nothing to redo; after losing one run file, exactly that run is executed again
     r2 = reset_interval("default", d, opts)
-    assert r2.execution.executed == 0 and r2.execution.reused == 4
-    (d / "runs" / "ri-0.25h-r1.json").unlink()
+    assert r2.execution.executed == 0 and r2.execution.reused == 2
+    (d / "runs" / "ri-r1.json").unlink()
     r3 = reset_interval("default", d, opts)
-    assert r3.execution.executed == 1 and r3.execution.reused == 3
+    assert r3.execution.executed == 1 and r3.execution.reused == 1
     assert r3.results == rows  # deterministic: the re-run reproduces the lost run bit for bit
+
+
+def test_one_free_voyage_serves_every_fix_interval(tmp_path):
+    """The free voyage's in-memory log with an interval's fixes is exactly the log a simulation at
+    that interval gives, so the one-seed-every-interval run reproduces the per-interval runs."""
+    from ins_fg.simulate import simulate, truth_of
+    from ins_fg.study import runs
+    from ins_fg.study.studies import base_scenario
+    from helpers import assert_same_log
+
+    sc = base_scenario("default", StudyOptions(hours=2.0, rate_hz=1.0, ins="semi_analytic", seed=3))
+    a = with_overrides(sc, **{"fixes.interval_h": 0.25})
+    b = with_overrides(sc, **{"fixes.interval_h": 0.75, "fixes.outages_h": [[1.0, 1.3]]})
+    free = simulate(a, in_memory=runs.log_topics()).log
+    want = simulate(b, in_memory=runs.log_topics()).log
+    got = runs.log_with_fixes(free, b, truth_of(b))
+    assert_same_log(want, got)
+    assert got.fixes["t_s"].tolist() == [0.0, 2700.0, 5400.0] and len(free.fixes["t_s"]) == 9
+    with pytest.raises(ValueError, match="resets at fixes"):
+        runs.log_with_fixes(free, with_overrides(b, **{"reset.at_fixes": True}))
+    params = {"scenario": sc.to_dict(), "name": sc.name, "overrides": {"scenario.seed": 3}, "sample_s": 60.0,
+              "smoother": {"node_interval_s": 60.0}}
+    one = runs.reset_interval_run({**params, "intervals_h": [0.25, 0.5]})
+    old = runs.voyage_run({**params, "overrides": {"scenario.seed": 3, "fixes.interval_h": 0.5}})
+    got = one["intervals"]["0.5h"]
+    assert got["smoothed"]["available"] and got["fixes"] == old["fixes"] == 5
+    for m in ("smoothed", "reset"):
+        assert got[m]["h_m"] == old[m]["h_m"], m
+    assert one["free"] == old["free"]
 
 
 def test_compare_types_through_a_dask_local_cluster(tmp_path):
@@ -238,7 +267,7 @@ def test_bad_study_input_is_one_clear_line_and_exit_2(tmp_path, capsys, args, ne
 def test_a_failed_run_is_reported_in_a_valid_study_json_and_redone_on_resume(tmp_path, monkeypatch, capsys):
     import ins_fg.study.runs as runs
 
-    real = runs.voyage_run
+    real = runs.reset_interval_run
 
     def flaky(params):
         if params["overrides"]["scenario.seed"] == seeds[1]:
@@ -248,17 +277,17 @@ def test_a_failed_run_is_reported_in_a_valid_study_json_and_redone_on_resume(tmp
     from ins_fg.study.executor import seed_for
 
     seeds = [seed_for(0, r) for r in range(2)]
-    monkeypatch.setattr(runs, "voyage_run", flaky)
+    monkeypatch.setattr(runs, "reset_interval_run", flaky)
     d = tmp_path / "ri"
     args = ["study", "reset-interval", "default", "--hours", "1", "--rate", "5", "--runs", "2", "--intervals", "0.5h",
             "-q", "-o", str(d)]
     assert main(args) == 1
     assert "1 run(s) failed" in capsys.readouterr().err
     data = json.loads((d / "study.json").read_text())
-    assert data["complete"] is False and [f["run_id"] for f in data["execution"]["failed"]] == ["ri-0.5h-r1"]
+    assert data["complete"] is False and [f["run_id"] for f in data["execution"]["failed"]] == ["ri-r1"]
     assert "out of memory" in data["execution"]["failed"][0]["error"]
     assert all(r["runs"] == 1 for r in data["results"])
-    monkeypatch.setattr(runs, "voyage_run", real)
+    monkeypatch.setattr(runs, "reset_interval_run", real)
     assert main(args) == 0
     data = json.loads((d / "study.json").read_text())
     assert data["complete"] is True and data["execution"]["executed"] == 1 and data["execution"]["reused"] == 1

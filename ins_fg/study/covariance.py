@@ -249,6 +249,7 @@ def covariance(inp, src: Source) -> dict:
     -------
     dict
         ``sigma_n_m``, ``sigma_e_m`` (n,) 1-sigma of the north and east position errors (m),
+        ``cov_ne_m2`` (n,) their covariance (m^2),
         ``mean_n_m``, ``mean_e_m`` (n,) the mean (deterministic sources), and ``rms_h_m`` (n,)
         ``sqrt(P_nn + P_ee + mean_n^2 + mean_e^2)``, m.
     """
@@ -272,8 +273,8 @@ def covariance(inp, src: Source) -> dict:
     m_ned = np.einsum("nij,nj->ni", C, zpos)
     var = np.maximum(np.stack([P_ned[:, 0, 0], P_ned[:, 1, 1]], axis=-1), 0.0)
     mean = m_ned[:, :2]
-    return {"sigma_n_m": np.sqrt(var[:, 0]), "sigma_e_m": np.sqrt(var[:, 1]), "mean_n_m": mean[:, 0],
-            "mean_e_m": mean[:, 1], "rms_h_m": np.sqrt(var.sum(axis=1) + (mean**2).sum(axis=1))}
+    return {"sigma_n_m": np.sqrt(var[:, 0]), "sigma_e_m": np.sqrt(var[:, 1]), "cov_ne_m2": P_ned[:, 0, 1],
+            "mean_n_m": mean[:, 0], "mean_e_m": mean[:, 1], "rms_h_m": np.sqrt(var.sum(axis=1) + (mean**2).sum(axis=1))}
 
 
 def initial_source(src: Source, inp) -> Source:

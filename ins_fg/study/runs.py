@@ -15,9 +15,6 @@ studies show smoothed results with no change here.
 """
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -26,6 +23,13 @@ from ..units import DEG
 
 REFUSAL_KEYS = ("ins.type", "ins.rotation")
 """Scenario keys a smoother names when it refuses a log it cannot take (not an error of the study)."""
+
+
+def log_topics() -> list[str]:
+    """The topics a study keeps of a voyage log: what the smoother reads and the truth it is scored against."""
+    from ..smoother import INPUT_TOPICS
+
+    return [*INPUT_TOPICS, "/truth/nav"]
 
 
 # ----------------------------------------------------------------------------- error series
@@ -61,13 +65,14 @@ def heading_error_deg(r_true_e_m: NDArray, C_eb_est: NDArray, C_eb_true: NDArray
     return ((y_est - y_true) / DEG + 180.0) % 360.0 - 180.0
 
 
-def smooth_run(log_path: str | Path, cfg=None) -> dict:
+def smooth_run(log, cfg=None) -> dict:
     """Smooth a voyage log and return the solution's errors against the log's ``/truth/nav``.
 
     Parameters
     ----------
-    log_path : path
-        A simulated voyage log (it must hold ``/truth/nav``).
+    log : VoyageLog or path
+        A simulated voyage log (it must hold ``/truth/nav``): in memory
+        (``simulate(..., in_memory=...)``, :func:`log_topics`) or an MCAP file.
     cfg : SmootherConfig, optional
 
     Returns
@@ -79,16 +84,20 @@ def smooth_run(log_path: str | Path, cfg=None) -> dict:
         ``{"available": False, "note": reason}`` when the smoother does not take this kind of log.
     """
     from .. import read_log, smooth
+    from ..io.mcap_log import VoyageLog
     from ..smoother import SmootherError
 
     try:
-        sol = smooth(str(log_path), cfg)
+        sol = smooth(log if isinstance(log, VoyageLog) else str(log), cfg)
     except SmootherError as e:
         msg = str(e)
         if any(k in msg for k in REFUSAL_KEYS):
             return {"available": False, "note": "smoothed: unavailable: " + msg.split(": ", 1)[-1]}
         raise
-    truth = read_log(log_path, topics=["/truth/nav"], with_imu=False).nav["/truth/nav"]
+    if isinstance(log, VoyageLog):
+        truth = log.nav["/truth/nav"]
+    else:
+        truth = read_log(log, topics=["/truth/nav"], with_imu=False).nav["/truth/nav"]
     t_sol = np.round(sol.t_s * 1e3).astype(np.int64)
     t_tru = np.round(truth.t_s * 1e3).astype(np.int64)
     _, i_s, i_t = np.intersect1d(t_sol, t_tru, return_indices=True)
@@ -142,7 +151,8 @@ def voyage_run(params: dict) -> dict:
     ``params``: ``scenario`` (a scenario dict, :meth:`Scenario.to_dict`), ``overrides`` (dotted
     keys), ``methods`` (any of ``"free"``, ``"reset"``, ``"smoothed"``), ``sample_s`` (study grid,
     s), ``smoother`` (``SmootherConfig`` fields). Returns ``{METHOD: errors}`` (see
-    :func:`nav_errors`, :func:`smooth_run`) and ``fixes`` (the count).
+    :func:`nav_errors`, :func:`smooth_run`) and ``fixes`` (the count). The smoothed log is kept
+    in memory (:func:`log_topics`), never written.
     """
     from ..simulate import simulate
 
@@ -152,24 +162,123 @@ def voyage_run(params: dict) -> dict:
     need_log = "smoothed" in methods
     if "free" in methods or need_log:
         sc = _scenario(params, **{"reset.at_fixes": False})
-        with tempfile.TemporaryDirectory(prefix="ins-fg-study-") as tmp:
-            log_path = Path(tmp) / "voyage.mcap" if need_log else None
-            res = simulate(sc, log_path)
-            out["fixes"] = int(len(res.fixes.t_ns))
-            if "free" in methods:
-                out["free"] = nav_errors(res.ins.t_ns, res.ins.r_e_m, res.truth.r_e_m, res.ins.C_eb, res.truth.C_eb,
-                                         sample_s)
-            if need_log:
-                from ..smoother import SmootherConfig
-
-                cfg = SmootherConfig(**params.get("smoother", {}))
-                out["smoothed"] = _regrid(smooth_run(log_path, cfg), sample_s)
+        res = simulate(sc, in_memory=log_topics() if need_log else False)
+        out["fixes"] = int(len(res.fixes.t_ns))
+        if "free" in methods:
+            out["free"] = _ins_errors(res, sample_s)
+        if need_log:
+            out["smoothed"] = _regrid(smooth_run(res.log, _smoother_cfg(params)), sample_s)
     if "reset" in methods:
-        sc = _scenario(params, **{"reset.at_fixes": True})
-        res = simulate(sc)
-        out["reset"] = nav_errors(res.ins.t_ns, res.ins.r_e_m, res.truth.r_e_m, res.ins.C_eb, res.truth.C_eb, sample_s)
-        out["resets"] = int(res.summary.get("resets_applied", 0))
-        out["resets_refused"] = int(res.summary.get("resets_refused_by_gate", 0))
+        out.update(_reset(_scenario(params, **{"reset.at_fixes": True}), sample_s))
+    return out
+
+
+def _ins_errors(res, sample_s: float) -> dict:
+    return nav_errors(res.ins.t_ns, res.ins.r_e_m, res.truth.r_e_m, res.ins.C_eb, res.truth.C_eb, sample_s)
+
+
+def _smoother_cfg(params: dict):
+    from ..smoother import SmootherConfig
+
+    return SmootherConfig(**params.get("smoother", {}))
+
+
+def _reset(sc, sample_s: float) -> dict:
+    """The INS reset at the scenario's fixes: its errors and reset counts."""
+    from ..simulate import simulate
+
+    res = simulate(sc)
+    return {"reset": _ins_errors(res, sample_s), "resets": int(res.summary.get("resets_applied", 0)),
+            "resets_refused": int(res.summary.get("resets_refused_by_gate", 0))}
+
+
+def log_with_fixes(log, sc, traj=None):
+    """A free-inertial voyage log with its fixes and scenario record replaced by those of ``sc``.
+
+    ``log`` is the in-memory log (:func:`log_topics`) of a free-inertial simulation of a scenario
+    that differs from ``sc`` only in ``[fixes]``. The free-inertial INS does not use the fixes
+    and no other random stream depends on them (:func:`ins_fg.simulate.fixes_of`), so the result
+    is exactly the log ``simulate(sc, in_memory=log_topics())`` would give: the same ``/ins/nav``,
+    ``/truth/nav``, ``/log``, ``/heading``, ``/depth`` and ``/imu``, the fixes ``simulate(sc)``
+    draws, and ``sc``'s TOML in the ``ins_fg.run`` metadata.
+
+    Parameters
+    ----------
+    log : VoyageLog
+    sc : Scenario
+        The scenario with the wanted ``[fixes]`` (and ``reset.at_fixes`` off).
+    traj : Trajectory, optional
+        ``ins_fg.simulate.truth_of(sc)``, when at hand.
+    """
+    from dataclasses import replace
+
+    from ..io.mcap_log import MemoryLog
+    from ..simulate import fixes_of
+
+    if sc.reset.at_fixes:
+        raise ValueError("log_with_fixes: the scenario resets at fixes, so its INS output depends on them")
+    f = fixes_of(sc, traj)
+    m = MemoryLog(log.start_ns, topics=["/fix"])
+    if len(f.t_ns):
+        m.write_fixes("/fix", f.t_ns, f.lat_rad / DEG, f.lon_rad / DEG, f.height_m, f.cov_enu_m2(), f.kind)
+    m.close()
+    fl = m.voyage_log()
+    times = {k: v for k, v in log.log_time_ns.items() if k != "/fix"}
+    if fl.fixes is not None:
+        times["/fix"] = fl.log_time_ns["/fix"]
+    meta = dict(log.metadata)
+    if "ins_fg.run" in meta:
+        meta["ins_fg.run"] = {**meta["ins_fg.run"], "scenario_toml": sc.to_toml()}
+    return replace(log, fixes=fl.fixes, log_time_ns=times, metadata=meta)
+
+
+def interval_label(interval_h: float) -> str:
+    """The label of a fix interval in run results and study curves (``"4h"``)."""
+    return f"{float(interval_h):g}h"
+
+
+def reset_interval_run(params: dict) -> dict:
+    """One seed of a reset-interval study, every fix interval: one free-inertial voyage, its log
+    smoothed with each interval's fixes, and one reset voyage per interval.
+
+    The free-inertial INS does not depend on the fixes, so one simulation (its log kept in
+    memory) serves every interval: for each, :func:`log_with_fixes` gives exactly the log a
+    simulation at that interval would have written (the fixes that seed draws at that interval),
+    and :func:`smooth_run` smooths it. The INS reset at fixes does depend on them: one
+    simulation per interval.
+
+    ``params``: ``scenario``, ``name``, ``overrides`` (with ``scenario.seed``), ``intervals_h``
+    (list, h), ``methods`` (any of ``"free"``, ``"reset"``, ``"smoothed"``), ``sample_s``,
+    ``smoother``. Returns ``{"free": errors, "intervals": {LABEL: {"fixes", "reset", "resets",
+    "resets_refused", "smoothed"}}}`` with LABEL from :func:`interval_label`.
+    """
+    from ..simulate import simulate, truth_of
+
+    sample_s = float(params.get("sample_s", 60.0))
+    methods = params.get("methods", ["free", "reset", "smoothed"])
+    intervals = [float(x) for x in params["intervals_h"]]
+    cases = {ih: _scenario(params, **{"fixes.enabled": True, "fixes.interval_h": ih, "reset.at_fixes": False})
+             for ih in intervals}
+    out: dict = {"intervals": {interval_label(ih): {} for ih in intervals}}
+    smoothed = "smoothed" in methods
+    if "free" in methods or smoothed:
+        res = simulate(cases[intervals[0]], in_memory=log_topics() if smoothed else False)
+        if "free" in methods:
+            out["free"] = _ins_errors(res, sample_s)
+        if smoothed:
+            cfg = _smoother_cfg(params)
+            traj = truth_of(cases[intervals[0]])
+            for ih, sc in cases.items():
+                log = res.log if ih == intervals[0] else log_with_fixes(res.log, sc, traj)
+                r = out["intervals"][interval_label(ih)]
+                r["fixes"] = 0 if log.fixes is None else int(len(log.fixes["t_s"]))
+                r["smoothed"] = _regrid(smooth_run(log, cfg), sample_s)
+            del res
+    if "reset" in methods:
+        from ..scenario import with_overrides
+
+        for ih, sc in cases.items():
+            out["intervals"][interval_label(ih)].update(_reset(with_overrides(sc, **{"reset.at_fixes": True}), sample_s))
     return out
 
 

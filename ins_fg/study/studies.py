@@ -34,6 +34,7 @@ from . import covariance as cv
 from . import plots
 from .executor import ExecutionReport, RunSpec, StudyError, execute, seed_for
 from .html import write_index
+from .runs import interval_label
 
 KINDS = ("reset-interval", "error-budget", "compare-types", "rotation-modulation")
 METHODS = ("free", "reset", "smoothed")
@@ -205,21 +206,17 @@ def probe_smoothing(sc, smoother: dict) -> tuple[bool, str | None]:
 
 
 def _probe(sc, smoother: dict) -> tuple[bool, str | None]:
-    import tempfile
-
     from ..scenario import with_overrides
     from ..simulate import simulate
     from ..smoother import SmootherConfig
-    from .runs import smooth_run
+    from .runs import log_topics, smooth_run
 
     tiny = with_overrides(sc, **{"voyage.duration_h": 0.2, "fixes.interval_h": 0.05, "reset.at_fixes": False})
-    with tempfile.TemporaryDirectory(prefix="ins-fg-probe-") as tmp:
-        p = Path(tmp) / "probe.mcap"
-        simulate(tiny, p)
-        try:
-            r = smooth_run(p, SmootherConfig(**{**smoother, "node_interval_s": 60.0}))
-        except Exception as e:  # noqa: BLE001 - reported as the reason the smoothed curve is missing
-            return False, f"smoothed: unavailable: the smoother failed on a 12 min probe voyage ({type(e).__name__}: {e})"
+    log = simulate(tiny, in_memory=log_topics()).log
+    try:
+        r = smooth_run(log, SmootherConfig(**{**smoother, "node_interval_s": 60.0}))
+    except Exception as e:  # noqa: BLE001 - reported as the reason the smoothed curve is missing
+        return False, f"smoothed: unavailable: the smoother failed on a 12 min probe voyage ({type(e).__name__}: {e})"
     return (True, None) if r.get("available") else (False, r["note"])
 
 
@@ -453,23 +450,27 @@ def reset_interval(scenario, out_dir, opts: StudyOptions | None = None) -> Study
         why["smoothed"] = notes[-1]
     seeds = [seed_for(opts.seed, r) for r in range(opts.runs)]
     intervals = [float(x) for x in opts.intervals_h]
-    cases = []
-    for j, ih in enumerate(intervals):
-        m = ([] if reset_note else ["reset"]) + (["smoothed"] if smooth_ok else [])
-        if j == 0 or smooth_ok:
-            m = ["free"] + m  # the smoothed runs need the free voyage's log anyway
-        cases.append(_Case(f"{ih:g}h", {"fixes.interval_h": ih, "fixes.enabled": True}, m, why))
-    if not smooth_ok:
-        notes.append("free-inertial error does not depend on the fix interval (the same seeds serve every interval): "
-                     "the free runs of the first interval stand for every row")
-    specs = _voyage_specs(sc, cases, opts, seeds, "ri")
+    methods = ["free"] + ([] if reset_note else ["reset"]) + (["smoothed"] if smooth_ok else [])
+    cases = [_Case(interval_label(ih), {"fixes.interval_h": ih, "fixes.enabled": True}, methods, why)
+             for ih in intervals]
+    notes.append("free-inertial error does not depend on the fix interval (the same seeds serve every interval): "
+                 "one free voyage per run stands for every row" +
+                 ("; its log, with each interval's fixes (exactly those a simulation at that interval draws), is what "
+                  "is smoothed" if smooth_ok else ""))
+    base = sc.to_dict()
+    specs = [RunSpec(f"ri-r{r}", "ins_fg.study.runs:reset_interval_run",
+                     {"scenario": base, "name": sc.name, "overrides": {"scenario.seed": s}, "intervals_h": intervals,
+                      "methods": methods, "sample_s": opts.sample_s, "smoother": dict(opts.smoother)})
+             for r, s in enumerate(seeds)]
     rep = execute(specs, d, opts.workers, opts.scheduler, opts.progress, opts.retries)
-    res = _by_case(rep, cases, "ri", opts.runs)
+    runs = [rep.results[f"ri-r{r}"] for r in range(opts.runs) if f"ri-r{r}" in rep.results]
+    res = {c.label: [{**({"free": x["free"]} if "free" in x else {}), **x["intervals"].get(c.label, {})} for x in runs]
+           for c in cases}
     rows, curves = [], {}
     first = cases[0].label
     for c, ih in zip(cases, intervals):
         for method in METHODS:
-            src = res[first] if (method == "free" and "free" not in c.methods) else res[c.label]
+            src = res[c.label]
             if method in why:
                 rows.append({"interval_h": ih, "method": method, "rms_m": None, "max_m": None, "p95_m": None,
                              "final_rms_m": None, "max_nmi_per_h": None, "runs": 0, "note": why[method]})
@@ -749,6 +750,8 @@ def error_budget(scenario, out_dir, opts: StudyOptions | None = None) -> StudyRe
             cov = cv.covariance(inp, s_use)
             c["cov_rms_h_m"] = cov["rms_h_m"]
             c["cov_sigma_n_m"] = cov["sigma_n_m"]
+            c["cov_sigma_e_m"] = cov["sigma_e_m"]
+            c["cov_ne_m2"] = cov["cov_ne_m2"]
             c["cov_mean_n_m"] = cov["mean_n_m"]
             total_var += cov["rms_h_m"] ** 2
             if src.kind in ("fixed", "initial"):
@@ -796,19 +799,49 @@ def error_budget(scenario, out_dir, opts: StudyOptions | None = None) -> StudyRe
                  "cov_rms_m": float(rss[last]), "linear_mc_rms_m": None,
                  "nonlinear_mc_rms_m": val(curves["rss"], "nonlinear_mc_rms_h_m", last), "share_pct": 100.0})
     agreement = []
+    random_kinds = ("constant", "markov", "random_walk", "white")
+    P_all = {k: np.zeros(len(t_s)) for k in ("nn", "ee", "ne")}
     for src, c in per:
+        if "cov_ne_m2" not in c:
+            continue
+        for k, key in (("nn", "cov_sigma_n_m"), ("ee", "cov_sigma_e_m")):
+            P_all[k] = P_all[k] + np.asarray(c[key]) ** 2
+        P_all["ne"] = P_all["ne"] + np.asarray(c["cov_ne_m2"])
+    for src, c in per:
+        random_src = src.kind in random_kinds
         for i in rep_idx:
             cov_v = val(c, "cov_rms_h_m", i)
             lin, nlv = val(c, "linear_mc_rms_h_m", i), val(c, "nonlinear_mc_rms_h_m", i)
-            agreement.append({"source": src.name, "t_h": float(t_h[i]), "cov_rms_m": cov_v, "linear_mc_rms_m": lin,
-                              "ratio_linear": (lin / cov_v) if (lin is not None and cov_v) else None,
-                              "nonlinear_mc_rms_m": nlv,
-                              "ratio_nonlinear": (nlv / cov_v) if (nlv is not None and cov_v) else None})
+            row = {"source": src.name, "t_h": float(t_h[i]), "cov_rms_m": cov_v, "linear_mc_rms_m": lin,
+                   "ratio_linear": (lin / cov_v) if (lin is not None and cov_v) else None,
+                   "nonlinear_mc_rms_m": nlv,
+                   "ratio_nonlinear": (nlv / cov_v) if (nlv is not None and cov_v) else None,
+                   "runs_linear": c.get("linear_mc_runs") if random_src else None,
+                   "runs_nonlinear": c.get("nonlinear_mc_runs")}
+            if random_src and "cov_ne_m2" in c:
+                P = (float(c["cov_sigma_n_m"][i]) ** 2, float(c["cov_sigma_e_m"][i]) ** 2, float(c["cov_ne_m2"][i]))
+                row.update(_ratio_band("linear", c.get("linear_mc_runs"), P))
+                row.update(_ratio_band("nonlinear", c.get("nonlinear_mc_runs"), P))
+            agreement.append(row)
+    only_random = all(src.kind in random_kinds or not src.linear for src, _ in per)
+    n_all = len(nl_all) if nl_all else None
     for i in rep_idx:
         nlv = val(curves["rss"], "nonlinear_mc_rms_h_m", i)
-        agreement.append({"source": "rss", "t_h": float(t_h[i]), "cov_rms_m": float(rss[i]), "linear_mc_rms_m": None,
-                          "ratio_linear": None, "nonlinear_mc_rms_m": nlv,
-                          "ratio_nonlinear": (nlv / rss[i]) if (nlv is not None and rss[i] > 0) else None})
+        row = {"source": "rss", "t_h": float(t_h[i]), "cov_rms_m": float(rss[i]), "linear_mc_rms_m": None,
+               "ratio_linear": None, "nonlinear_mc_rms_m": nlv,
+               "ratio_nonlinear": (nlv / rss[i]) if (nlv is not None and rss[i] > 0) else None,
+               "runs_linear": None, "runs_nonlinear": n_all}
+        if only_random:
+            row.update(_ratio_band("nonlinear", n_all, (P_all["nn"][i], P_all["ee"][i], P_all["ne"][i])))
+        agreement.append(row)
+    summary = _agreement_summary(agreement)
+    for sm in summary:
+        if sm["comparison"] == "nonlinear" and sm["expected_within_15pct"] is not None:
+            notes.append(f"covariance vs nonlinear Monte Carlo, {sm['source']} ({sm['runs']} runs): within +-15 % at "
+                         f"{sm['within_15pct']} of {sm['times']} reported times (an exact covariance gives about "
+                         f"{sm['expected_within_15pct']:.1f}: a {sm['runs']}-run RMS scatters by about "
+                         f"{100 / math.sqrt(2 * sm['runs']):.0f} %); inside the 95 % chi-square band at "
+                         f"{sm['within_band']} of {sm['times']}")
 
     lat = _mid_lat(sc)
     figs = {}
@@ -853,9 +886,90 @@ def error_budget(scenario, out_dir, opts: StudyOptions | None = None) -> StudyRe
                                       "linear MC": [r["linear_mc_rms_m"] for r in rows],
                                       "nonlinear MC": [r["nonlinear_mc_rms_m"] for r in rows]},
                                      f"horizontal RMS error at {t_h[last]:g} h by error source", "RMS error, m", logy=True)
+    figs["agreement_ratio"] = _agreement_plot(d / "agreement_ratio.png", agreement, lat,
+                                              f"Monte Carlo RMS / covariance sigma: {sc.ins.type}, {sc.name}")
     extra = {"sources": [asdict(s) for s in sources]}
-    return _finish("error-budget", d, sc, opts, seeds, rep, {"results": rows, "agreement": agreement}, curves, notes,
-                   figs, extra)
+    return _finish("error-budget", d, sc, opts, seeds, rep,
+                   {"results": rows, "agreement": agreement, "agreement_summary": summary}, curves, notes, figs, extra)
+
+
+BAND_PROBABILITY = 0.95
+"""Probability of the chi-square band of a Monte Carlo RMS ratio reported by the error budget."""
+
+
+def _ratio_band(comparison: str, runs, P: tuple[float, float, float]) -> dict:
+    """Where the ratio ``Monte Carlo RMS / covariance RMS`` of ``runs`` runs falls when the covariance
+    is exact: the two-sided :data:`BAND_PROBABILITY` band and the probability of +-15 %.
+
+    The sum over the runs of ``n^2 + e^2`` is a sum of chi-square(1) terms weighted by the
+    eigenvalues of the 2x2 north/east covariance ``P = (P_nn, P_ee, P_ne)``; it is taken as
+    ``c chi2(nu)`` with the moments matched (Satterthwaite): ``nu = runs (tr P)^2 / tr(P^2)``,
+    between ``runs`` (one axis dominates) and ``2 runs`` (equal, uncorrelated axes)."""
+    from scipy import stats
+
+    keys = [f"dof_{comparison}", f"band_{comparison}_lo", f"band_{comparison}_hi", f"p15_{comparison}"]
+    nn, ee, ne = P
+    tr2 = nn * nn + ee * ee + 2.0 * ne * ne
+    if not runs or not (tr2 > 0):
+        return dict.fromkeys(keys)
+    nu = runs * (nn + ee) ** 2 / tr2
+    a = (1.0 - BAND_PROBABILITY) / 2.0
+    ch = stats.chi2(nu)
+    return dict(zip(keys, [float(nu), math.sqrt(ch.ppf(a) / nu), math.sqrt(ch.ppf(1.0 - a) / nu),
+                           float(ch.cdf(1.15**2 * nu) - ch.cdf(0.85**2 * nu))]))
+
+
+def _agreement_summary(agreement: list[dict]) -> list[dict]:
+    """Per source and comparison (linear / nonlinear Monte Carlo against the covariance): at how many
+    reported times the RMS ratio is within +-15 %, how many an exact covariance would give on
+    average (the sum of the per-time probabilities), and how many fall inside the chi-square band."""
+    out = []
+    for src in dict.fromkeys(a["source"] for a in agreement):
+        rows = [a for a in agreement if a["source"] == src]
+        for comp in ("linear", "nonlinear"):
+            rr = [a for a in rows if a.get(f"ratio_{comp}") is not None]
+            if not rr:
+                continue
+            r = np.array([a[f"ratio_{comp}"] for a in rr])
+            banded = [a for a in rr if a.get(f"band_{comp}_lo") is not None]
+            runs_key = "runs_" + comp
+            out.append({"source": src, "comparison": comp, "runs": rr[0].get(runs_key), "times": len(rr),
+                        "within_15pct": int(np.sum(np.abs(r - 1.0) <= 0.15)),
+                        "expected_within_15pct": (float(sum(a[f"p15_{comp}"] for a in banded)) if banded else None),
+                        "within_band": (int(sum(a[f"band_{comp}_lo"] <= a[f"ratio_{comp}"] <= a[f"band_{comp}_hi"]
+                                                for a in banded)) if banded else None),
+                        "band_probability": BAND_PROBABILITY if banded else None,
+                        "min_ratio": float(r.min()), "max_ratio": float(r.max())})
+    return out
+
+
+def _agreement_plot(path, agreement: list[dict], lat: float, title: str):
+    """Monte Carlo RMS / covariance ratio against time, linear (top) and nonlinear (bottom), with
+    the +-15 % lines and each source's chi-square band."""
+    panels = []
+    for comp in ("linear", "nonlinear"):
+        cs = []
+        for j, src in enumerate(dict.fromkeys(a["source"] for a in agreement)):
+            rr = [a for a in agreement if a["source"] == src and a.get(f"ratio_{comp}") is not None]
+            if not rr:
+                continue
+            col = f"C{j % 10}"
+            t = [a["t_h"] for a in rr]
+            cs.append({"t_h": t, "y": [a[f"ratio_{comp}"] for a in rr], "label": src, "marker": "o-", "color": col})
+            if all(a.get(f"band_{comp}_lo") is not None for a in rr):
+                cs.append({"t_h": t, "y": [1.0] * len(t), "lo": [a[f"band_{comp}_lo"] for a in rr],
+                           "hi": [a[f"band_{comp}_hi"] for a in rr], "label": None, "lw": 0.0, "color": col,
+                           "band_label": f"{src}: {BAND_PROBABILITY:.0%} band" if j == 0 else None})
+        if not cs:
+            continue
+        span = max(max(c["t_h"]) for c in cs)
+        for y, lab in ((1.15, "+-15 %"), (0.85, None)):
+            cs.append({"t_h": [0.0, span], "y": [y, y], "label": lab, "color": "k", "ls": ":", "lw": 1.0})
+        runs = next((a.get(f"runs_{comp}") for a in agreement if a.get(f"runs_{comp}")), None)
+        panels.append({"curves": cs, "ylabel": f"{comp} MC RMS / covariance" + (f" ({runs} runs)" if runs else "")})
+    if not panels:
+        panels = [{"curves": [], "ylabel": "ratio"}]
+    return plots.error_panels(path, panels, lat, title)
 
 
 def _on_times(t_src: np.ndarray, y: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
