@@ -8,7 +8,10 @@ Run: ``.venv/bin/python benchmarks/bench_study.py --part reset|agreement|dask [-
   <= 5 min), the per-run times (one run = one seed, every interval), the table and whether the
   smoothed RMS lies below the reset RMS at every interval.
 * ``agreement``: covariance against 200 runs of the linear model and 30 of the nonlinear
-  simulator, strapdown and semi-analytic, every source, every reported hour (ratio range).
+  simulator, strapdown and semi-analytic, every source, every reported hour: the ratio range,
+  at how many reported times it is within +-15 % against how many an exact covariance gives on
+  average (a 30-run RMS scatters by about 13 %), and how many fall inside the 95 % chi-square
+  band (the ``agreement_summary`` table of the study).
 * ``dask``: the same runs on a ``distributed.LocalCluster`` of 1 and of 2 worker processes (one
   thread each), measured in the same process; prints the throughput ratio (the issue asks for
   >= 1.6 on 2 free cores; the machine's other load shows in the figure).
@@ -64,12 +67,14 @@ def part_agreement(hours: float, runs: int, rate: float) -> None:
         with tempfile.TemporaryDirectory() as d:
             r = error_budget("default", Path(d) / "eb", StudyOptions(runs=runs, hours=hours, rate_hz=rate, ins=ins,
                                                                     linear_runs=200, workers=2))
-        for src in dict.fromkeys(a["source"] for a in r.tables["agreement"]):
-            rows = [a for a in r.tables["agreement"] if a["source"] == src]
-            lin = [a["ratio_linear"] for a in rows if a["ratio_linear"] is not None]
-            nl = [a["ratio_nonlinear"] for a in rows if a["ratio_nonlinear"] is not None]
-            f = (lambda v: f"{min(v):.3f} to {max(v):.3f}" if v else "n/a")
-            print(f"{ins:<14} {src:<20} linear MC / covariance {f(lin):<16} nonlinear MC ({runs}) / covariance {f(nl)}")
+        for sm in r.tables["agreement_summary"]:
+            exp = sm["expected_within_15pct"]
+            band = "" if sm["within_band"] is None else \
+                f"; inside the {sm['band_probability']:.0%} chi-square band at {sm['within_band']} of {sm['times']}"
+            print(f"{ins:<14} {sm['source']:<14} {sm['comparison']:<9} MC ({sm['runs']} runs) / covariance "
+                  f"{sm['min_ratio']:.3f} to {sm['max_ratio']:.3f}; within +-15 % at {sm['within_15pct']} of "
+                  f"{sm['times']} reported times" + ("" if exp is None else f" (exact covariance: {exp:.1f} expected)")
+                  + band)
 
 
 def part_dask(n_runs: int, hours: float, rate: float) -> None:

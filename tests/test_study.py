@@ -166,6 +166,22 @@ def test_one_free_voyage_serves_every_fix_interval(tmp_path):
     assert one["free"] == old["free"]
 
 
+def test_study_node_interval_reaches_the_ins_output_smoother():
+    """``--node-interval`` (StudyOptions.smoother) sets the INS-output problem's nodes too, as
+    ``ins-fg smooth --node-interval`` does; it used to reach only the raw-IMU problem."""
+    from ins_fg.simulate import simulate
+    from ins_fg.study import runs
+    from ins_fg.study.studies import base_scenario
+
+    assert runs._smoother_cfg({"smoother": {"node_interval_s": 30.0}}).ins_output == {"node_interval_s": 30.0}
+    own = runs._smoother_cfg({"smoother": {"node_interval_s": 30.0, "ins_output": {"node_interval_s": 60.0}}})
+    assert own.node_interval_s == 30.0 and own.ins_output["node_interval_s"] == 60.0
+    sc = base_scenario("default", StudyOptions(hours=0.5, rate_hz=1.0, ins="semi_analytic"))
+    log = simulate(with_overrides(sc, **{"fixes.interval_h": 0.1}), in_memory=runs.log_topics()).log
+    r = runs.smooth_run(log, runs._smoother_cfg({"smoother": {"node_interval_s": 30.0}}))
+    assert r["available"] and np.median(np.diff(r["t_s"])) == 30.0
+
+
 def test_compare_types_through_a_dask_local_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, host="127.0.0.1", protocol="tcp",
@@ -202,9 +218,25 @@ def test_error_budget_study_in_two_processes(tmp_path):
     for a in r.tables["agreement"]:
         if a["ratio_linear"] is not None:
             assert abs(a["ratio_linear"] - 1.0) < 4.0 / np.sqrt(80), a
-    for name in ("budget_vs_time", "covariance_vs_monte_carlo", "north_envelope", "budget_bars"):
+    for name in ("budget_vs_time", "covariance_vs_monte_carlo", "north_envelope", "budget_bars", "agreement_ratio"):
         assert (d / f"{name}.png").is_file()
-    assert (d / "agreement.csv").is_file()
+    assert (d / "agreement.csv").is_file() and (d / "agreement_summary.csv").is_file()
+    # the agreement in numbers: per source, how many reported times are within +-15 %, against what an
+    # exact covariance gives on average, and how many fall inside the chi-square band of the RMS ratio
+    summ = {(x["source"], x["comparison"]): x for x in r.tables["agreement_summary"]}
+    g = summ[("gyro_bias", "nonlinear")]
+    assert g["runs"] == 2 and g["times"] == 2 and 0 <= g["within_15pct"] <= 2 and 0 <= g["within_band"] <= 2
+    # two runs of a turn-on bias: the RMS ratio is wide open (2 to 4 dof); +-15 % is likely to miss
+    assert 0.0 < g["expected_within_15pct"] < 0.5 * g["times"]
+    lb = summ[("gyro_bias", "linear")]
+    assert lb["runs"] == 40 and lb["expected_within_15pct"] > 0.5 * lb["times"]
+    for a in r.tables["agreement"]:
+        if a.get("band_linear_lo") is not None:
+            assert a["band_linear_lo"] < 1.0 < a["band_linear_hi"] and 40 <= a["dof_linear"] <= 80
+    assert not {k for k in summ if k[0] == "gyro_scale_factor"}  # no covariance for a term outside the linear model
+    assert any("within +-15 %" in n for n in r.notes)
+    html = (d / "index.html").read_text()
+    assert "agreement_ratio.png" in html and "Table: agreement_summary" in html
     _index_refs_exist(d)
 
 

@@ -178,9 +178,14 @@ def _ins_errors(res, sample_s: float) -> dict:
 
 
 def _smoother_cfg(params: dict):
+    """The ``SmootherConfig`` of a run. A ``node_interval_s`` applies to the INS-output problem too
+    (``ins_output.node_interval_s``, unless that is given), as ``ins-fg smooth --node-interval`` does."""
     from ..smoother import SmootherConfig
 
-    return SmootherConfig(**params.get("smoother", {}))
+    d = dict(params.get("smoother", {}))
+    if "node_interval_s" in d:
+        d["ins_output"] = {"node_interval_s": d["node_interval_s"], **d.get("ins_output", {})}
+    return SmootherConfig(**d)
 
 
 def _reset(sc, sample_s: float) -> dict:

@@ -945,27 +945,33 @@ def _agreement_summary(agreement: list[dict]) -> list[dict]:
 
 def _agreement_plot(path, agreement: list[dict], lat: float, title: str):
     """Monte Carlo RMS / covariance ratio against time, linear (top) and nonlinear (bottom), with
-    the +-15 % lines and each source's chi-square band."""
+    the +-15 % lines and the chi-square band an exact covariance gives (grey: the union over the
+    sources of their bands, which differ only through the degrees of freedom)."""
     panels = []
     for comp in ("linear", "nonlinear"):
         cs = []
+        band: dict[float, list[float]] = {}
         for j, src in enumerate(dict.fromkeys(a["source"] for a in agreement)):
             rr = [a for a in agreement if a["source"] == src and a.get(f"ratio_{comp}") is not None]
             if not rr:
                 continue
-            col = f"C{j % 10}"
-            t = [a["t_h"] for a in rr]
-            cs.append({"t_h": t, "y": [a[f"ratio_{comp}"] for a in rr], "label": src, "marker": "o-", "color": col})
-            if all(a.get(f"band_{comp}_lo") is not None for a in rr):
-                cs.append({"t_h": t, "y": [1.0] * len(t), "lo": [a[f"band_{comp}_lo"] for a in rr],
-                           "hi": [a[f"band_{comp}_hi"] for a in rr], "label": None, "lw": 0.0, "color": col,
-                           "band_label": f"{src}: {BAND_PROBABILITY:.0%} band" if j == 0 else None})
+            cs.append({"t_h": [a["t_h"] for a in rr], "y": [a[f"ratio_{comp}"] for a in rr], "label": src,
+                       "marker": "o-", "color": f"C{j % 10}"})
+            for a in rr:
+                if a.get(f"band_{comp}_lo") is not None:
+                    lo, hi = band.get(a["t_h"], [math.inf, -math.inf])
+                    band[a["t_h"]] = [min(lo, a[f"band_{comp}_lo"]), max(hi, a[f"band_{comp}_hi"])]
         if not cs:
             continue
         span = max(max(c["t_h"]) for c in cs)
         for y, lab in ((1.15, "+-15 %"), (0.85, None)):
             cs.append({"t_h": [0.0, span], "y": [y, y], "label": lab, "color": "k", "ls": ":", "lw": 1.0})
         runs = next((a.get(f"runs_{comp}") for a in agreement if a.get(f"runs_{comp}")), None)
+        if band:
+            tb = sorted(band)
+            cs.insert(0, {"t_h": tb, "y": [1.0] * len(tb), "lo": [band[t][0] for t in tb], "hi": [band[t][1] for t in tb],
+                          "label": "1 (exact)", "color": "0.5", "lw": 0.8,
+                          "band_label": f"{BAND_PROBABILITY:.0%} chi-square band, exact covariance"})
         panels.append({"curves": cs, "ylabel": f"{comp} MC RMS / covariance" + (f" ({runs} runs)" if runs else "")})
     if not panels:
         panels = [{"curves": [], "ylabel": "ratio"}]
