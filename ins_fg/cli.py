@@ -178,7 +178,8 @@ def _parser() -> argparse.ArgumentParser:
     y.add_argument("--types", metavar="T1,T2", help="INS types of compare-types (default: all five)")
     y.add_argument("--linear-runs", type=int, default=200, metavar="N",
                    help="linear-model Monte Carlo runs per source, error-budget (default 200)")
-    y.add_argument("--node-interval", metavar="DUR", help="smoother node interval (default 60s; must divide 60 s)")
+    y.add_argument("--node-interval", metavar="DUR",
+                   help="smoother node interval, raw-IMU and INS-output problems (default 60s; must divide 60 s)")
     y.add_argument("--limit-nmi", type=float, default=1.0, metavar="NMI",
                    help="reset-interval answer: the longest fix interval whose p95 error stays under NMI (default 1)")
     y.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
