@@ -112,6 +112,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
     m.add_argument("--window", metavar="DUR", help="fixed-lag window length (bare number: hours)")
     m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
+    m.add_argument("--checkpoint", metavar="DIR", help="fixed lag: store each window's result in DIR and resume from "
+                   "it if the run stops (the log and settings must be the same)")
 
     pr = sub.add_parser("predict", help="apply an ESG drift calibration forward on a leg without fixes",
                         description=PREDICT_HELP)
@@ -287,6 +289,8 @@ def _smooth(a: argparse.Namespace) -> int:
         over["window_s"] = _dur(a.window, "h", "--window")
     if a.lag:
         over["lag_s"] = _dur(a.lag, "h", "--lag")
+    if a.checkpoint:
+        over["checkpoint_dir"] = a.checkpoint
     if over:
         cfg = replace(cfg, **over)
     sol = smooth(a.log, cfg)

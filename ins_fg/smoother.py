@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 
 from .io.mcap_log import VoyageLog
-from .smoothing import raw_imu
+from .smoothing import raw_imu, streaming
 from .smoothing.config import SmootherConfig, SmootherError
 from .smoothing.raw_imu import (ARW_FLOOR_DEG_RTH, VRW_FLOOR_UG_RTHZ, fill_imu_defaults, forward_filter, prepare,
                                 start_state)
@@ -26,6 +26,8 @@ from .smoothing.solution import Solution
 __all__ = ["ARW_FLOOR_DEG_RTH", "INPUT_TOPICS", "VRW_FLOOR_UG_RTHZ", "Solution", "SmootherConfig", "SmootherError",
            "fill_imu_defaults", "forward_filter", "prepare", "smooth", "start_state"]
 
+STREAM_PEEK_S = 600.0
+"""A fixed-lag smooth of a log path reads its first this many seconds to pick the problem."""
 INPUT_TOPICS = ("/imu", "/imu/table", "/ins/nav", "/fix", "/log", "/heading", "/depth", "/ins/reset", "/ins/esg")
 """What the smoother reads from a voyage log (the truth is not decoded)."""
 
@@ -61,10 +63,20 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None) -> Soluti
     from .io.mcap_log import read_log
 
     wall0 = time.perf_counter()
+    cfg = config or SmootherConfig()
+    if not isinstance(log, VoyageLog) and streaming.wants_stream(cfg):
+        # fixed lag: a raw-IMU log is read window by window; the first span says which problem it is
+        head = read_log(log, topics=list(INPUT_TOPICS), time_range_s=(-1e9, STREAM_PEEK_S))
+        if _pick_problem(head, cfg) is _smooth_raw_imu:
+            del head
+            return streaming.smooth_raw_imu_stream(log, cfg, wall0)
+        del head
+    if cfg.checkpoint_dir is not None:
+        raise SmootherError("smoother.checkpoint_dir (--checkpoint) applies to a streamed fixed-lag smooth of a "
+                            "raw-IMU log given by its path")
     if not isinstance(log, VoyageLog):
         log = read_log(log, topics=list(INPUT_TOPICS))
     t_read = time.perf_counter() - wall0
-    cfg = config or SmootherConfig()
     run = _pick_problem(log, cfg)
     return run(log, cfg, wall0, t_read)
 

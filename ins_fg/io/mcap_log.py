@@ -486,9 +486,12 @@ class _ImuSink:
 class _Collector:
     """Gathers the messages of the channels asked for: JSON as raw bytes, /imu into arrays."""
 
-    def __init__(self, path: Path, topics, with_imu: bool) -> None:
+    def __init__(self, path: Path, topics, with_imu: bool, time_range: tuple[int, int] | None = None) -> None:
         self.path = path
         self.topics = None if topics is None else set(topics)
+        # (lo, hi) MCAP log times (Unix ns) of the messages read: JSON in [lo, hi], /imu blocks
+        # in [lo - IMU_RANGE_MARGIN_NS, hi] (a block's log time is its first sample's)
+        self.time_range = time_range
         self.with_imu = with_imu
         self.schemas: dict[int, tuple[str, str]] = {}   # id -> (name, encoding)
         self.channels: dict[int, tuple[str, str, int]] = {}  # id -> (topic, message encoding, schema id)
@@ -533,6 +536,13 @@ class _Collector:
         return any(self.kind.get(c, "unknown") is not None for c in cids)
 
     # ------------------------------------------------------------------ messages
+    def in_range(self, kind: str, lt):
+        """Whether log time(s) ``lt`` of a message of ``kind`` fall in :attr:`time_range`."""
+        lo, hi = self.time_range
+        if kind == "imu":
+            lo -= IMU_RANGE_MARGIN_NS
+        return (lt >= lo) & (lt <= hi)
+
     def message(self, cid: int, log_time: int, buf, a: int, b: int) -> None:
         if self.earliest is None or log_time < self.earliest:
             self.earliest = log_time
@@ -553,6 +563,9 @@ class _Collector:
         if kind is None:
             return
         topic = self.channels[cid][0]
+        if self.time_range is not None and not self.in_range(kind, log_time):
+            self.count[topic] = self.count.get(topic, 0) + 1
+            return
         k = self.count.get(topic, 0) + 1
         self.count[topic] = k
         if kind == "json":
@@ -589,6 +602,13 @@ class _Collector:
         if kind is None or not len(starts):
             return
         topic = self.channels[cid][0]
+        if self.time_range is not None:
+            keep = self.in_range(kind, log_times)
+            if not keep.all():
+                self.count[topic] = self.count.get(topic, 0) + int((~keep).sum())
+                log_times, starts, ends = log_times[keep], starts[keep], ends[keep]
+                if not len(starts):
+                    return
         k0 = self.count.get(topic, 0)
         m = len(starts)
         lts = log_times.tolist()
@@ -825,6 +845,9 @@ def _read_indexed(f, size: int, col: _Collector) -> bool:
         ids = ci.message_index_offsets.keys()
         if ids and not col.wanted(ids):
             continue
+        if col.time_range is not None and (ci.message_end_time < col.time_range[0] - IMU_RANGE_MARGIN_NS
+                                           or ci.message_start_time > col.time_range[1]):
+            continue  # no message of the range can be in it
         where = (f"at byte {ci.chunk_start_offset} (log times {ci.message_start_time} to "
                  f"{ci.message_end_time} ns)")
         f.seek(ci.chunk_start_offset)
@@ -1077,8 +1100,14 @@ def _fixes(path: Path, topic: str, recs: list[dict], t_abs: NDArray, start: int,
             "kind": np.array([r.get("frame_id", "") for r in recs])}
 
 
+IMU_RANGE_MARGIN_NS = 600_000_000_000
+"""With ``time_range_s``, /imu blocks whose first sample lies up to this long before the range are
+decoded too (and their samples before the range dropped): a block longer than this (the writer's
+are 1 s) would lose the samples at the range's start."""
+
+
 def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool = True, *,
-             start_ns: int | None = None) -> VoyageLog:
+             start_ns: int | None = None, time_range_s: tuple[float, float] | None = None) -> VoyageLog:
     """Read a voyage log, decoding only the topics asked for.
 
     With a summary (any complete MCAP file), the reader seeks by the chunk index and decompresses
@@ -1110,6 +1139,12 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         The voyage start, Unix ns, for a file whose metadata has none (e.g. a solution file
         written before :class:`LogWriter` recorded ``ins_fg.start``, read next to its voyage
         log). If the metadata has one that differs, :class:`LogError`.
+    time_range_s : (lo, hi), optional
+        Read only this span of the voyage (s since the start): JSON messages whose log time lies
+        in ``[lo, hi]`` and /imu samples whose time lies in ``(lo, hi]``, decompressing only the
+        chunks that can hold them (by the chunk index; a file without one is read front to back).
+        The start must be known from the metadata or ``start_ns`` (:class:`LogError` otherwise).
+        This is how the fixed-lag smoother reads a month-long log window by window.
 
     Returns
     -------
@@ -1124,7 +1159,14 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     p = Path(path)
     if not p.is_file():
         raise LogError(f"{p}: no such file")
-    col = _Collector(p, topics, with_imu)
+    rng_ns = None
+    if time_range_s is not None:
+        base = start_ns if start_ns is not None else log_start_ns(p)
+        if base is None:
+            raise LogError(f"{p}: time_range_s needs the voyage start, and the log's metadata has none "
+                           f"(give start_ns)")
+        rng_ns = (base + int(round(time_range_s[0] * 1e9)), base + int(round(time_range_s[1] * 1e9)))
+    col = _Collector(p, topics, with_imu, rng_ns)
     with open(p, "rb") as f:
         head = f.read(8)
         if head != _MAGIC:
@@ -1132,7 +1174,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         size = p.stat().st_size
         if not _read_indexed(f, size, col):
             note = col.summary_note
-            col = _Collector(p, topics, with_imu)
+            col = _Collector(p, topics, with_imu, rng_ns)
             _read_stream(f, size, col)
             if note:
                 col.warnings.append(f"{p}: {note}; the file was read front to back instead")
@@ -1178,8 +1220,19 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
                            lambda i: f"block {i + 1} on {col.imu_topic} (log time {blk[i, 0]} ns): t0_ns {blk[i, 1]} + "
                                      f"t_off_ns[0] {blk[i, 2]} puts its first sample at {start + blk[i, 1] + blk[i, 2]} ns "
                                      f"(start {start} ns + those)", source)
-        imu = (t, th, dv)
+        if rng_ns is not None:  # the samples of blocks that begin before the range
+            keep = (t > rng_ns[0] - start) & (t <= rng_ns[1] - start)
+            if not keep.all():
+                t, th, dv = t[keep], th[keep], dv[keep]
+        imu = (t, th, dv) if len(t) else (None, None, None)
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
+
+
+def log_start_ns(path: str | Path) -> int | None:
+    """The voyage start (Unix ns) a log's metadata states, or None (no chunk is decompressed when
+    the file has its summary)."""
+    lg = read_log(path, topics=[], with_imu=False)
+    return lg.start_ns if lg.start_source in START_METADATA else None
 
 
 NAV_BATCH = 65536

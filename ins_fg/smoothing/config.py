@@ -85,6 +85,10 @@ class SmootherConfig:
     # fixed lag
     window_s: float = 7200.0
     lag_s: float = 3600.0
+    streaming: bool = True
+    """A fixed-lag smooth of a log given by its path reads it window by window (flat memory)."""
+    checkpoint_dir: str | None = None
+    """Streamed fixed lag: store each window's result here and resume from it (``--checkpoint``)."""
     # which problem: raw IMU increments or the INS's own output (docs/ins_output_smoothing.md)
     problem: str = "auto"
     ins_type: str | None = None
@@ -109,6 +113,11 @@ class SmootherConfig:
             raise SmootherError(f"smoother.init = {self.init!r}: expected 'log' or 'gyrocompass'")
         if self.lag_s >= self.window_s:
             raise SmootherError("smoother.lag_s must be shorter than smoother.window_s")
+        if self.checkpoint_dir is not None and self.method != "fixed-lag":
+            raise SmootherError("smoother.checkpoint_dir (--checkpoint) needs method = 'fixed-lag': a batch smooth "
+                                "has no windows to resume from")
+        if self.checkpoint_dir is not None and not self.streaming:
+            raise SmootherError("smoother.checkpoint_dir (--checkpoint) needs streaming = true")
         if self.problem not in ("auto", "raw_imu", "ins_output"):
             raise SmootherError(f"smoother.problem = {self.problem!r}: expected 'auto', 'raw_imu' or 'ins_output'")
         if not isinstance(self.ins_output, dict):

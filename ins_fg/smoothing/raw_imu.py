@@ -156,6 +156,7 @@ class Prepared:
     C_sb: NDArray | None = None      # (N, 3, 3) IMU (sensor) to hull at each node; None: fixed IMU
     h_ref_samples: NDArray | None = None  # (n,) depth-gauge height reference per sample, m
     sample_rep: NDArray | None = None     # (n,) nominal sample intervals each sample covers (> 1 after a gap)
+    start: dict | None = None             # a fixed-lag window's start (:func:`prepare`), else None
 
 
 def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
@@ -319,12 +320,20 @@ def check_ins_kind(log: VoyageLog) -> None:
                             f"angles (/imu/table), so the IMU's increments cannot be put in hull axes")
 
 
-def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
-    """Validate the log, place the nodes, preintegrate, attach measurements (no optimisation)."""
+def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> Prepared:
+    """Validate the log, place the nodes, preintegrate, attach measurements (no optimisation).
+
+    ``start`` makes the problem of one window of a streamed fixed-lag smooth
+    (:mod:`.streaming`): ``log`` then holds that window's part of the voyage, and ``start`` the
+    state its first node starts from: ``t0_ns`` (the first node's time; the samples must begin
+    after it), ``x`` (``{"C", "r", "v", "z", "aux"}``, the prior mean), ``prior`` (``(A, b,
+    x_lin)``: the marginal prior of everything before, :func:`carried_prior_block`), ``use_aux``
+    (the voyage's), ``voyage_t0_ns`` (the node grid and the dock span run from it) and
+    ``source``."""
     check_ins_kind(log)
     t, th, dv, dt_nom_ns, gaps = check_imu(log)
     nav = log.nav.get("/ins/nav")
-    if cfg.init == "log" and nav is not None and len(nav):
+    if start is None and cfg.init == "log" and nav is not None and len(nav):
         # the smoother starts where the INS's own output starts: that is the state it knows
         i0 = int(np.searchsorted(t, round(nav.t_s[0] * 1e9) + 1, side="right"))  # t is increasing: a view
         if len(t) - i0 < 2:
@@ -335,6 +344,12 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
     warnings: list[str] = list(log.warnings)
     rejected: list[dict] = []
     t0_ns = int(round(nav.t_s[0] * 1e9)) if (cfg.init == "log" and nav is not None and len(nav)) else int(t[0] - dt_nom_ns)
+    if start is not None:
+        t0_ns = int(start["t0_ns"])
+        if t[0] <= t0_ns:
+            raise SmootherError(f"{log.path}: internal: the window's samples begin at {t[0] / 1e9:.6f} s, not after "
+                                f"its first node at {t0_ns / 1e9:.6f} s")
+    grid_t0_ns = int(start["voyage_t0_ns"]) if start is not None else t0_ns
     n_samp = len(t)
     # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
     dth, dvv = (th.astype(float, copy=True), dv.astype(float, copy=True)) if gaps else \
@@ -355,7 +370,11 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
     fix_t, fix_keep = aiding.select_fixes(fx, t0_ns / 1e9, t[-1] / 1e9, cfg, rejected, warnings)
     # nodes: a regular grid, plus every kept fix, snapped to IMU sample ends
     t_end_s = t / 1e9
-    grid = np.arange(t0_ns / 1e9, t_end_s[-1] + 1e-9, cfg.node_interval_s)
+    # the grid runs from the voyage's first node (a fixed-lag window keeps the voyage's grid)
+    k_first = int(np.ceil((t0_ns - grid_t0_ns) / 1e9 / cfg.node_interval_s - 1e-9))
+    grid = grid_t0_ns / 1e9 + cfg.node_interval_s * np.arange(
+        k_first, int(np.floor((t_end_s[-1] - grid_t0_ns / 1e9) / cfg.node_interval_s + 1e-9)) + 1)
+    grid = np.r_[t0_ns / 1e9, grid]
     extra = np.maximum(fix_t[fix_keep], t0_ns / 1e9) if len(fix_t) else np.zeros(0)
     want = np.unique(np.r_[grid, extra, t_end_s[-1]])
     n_at = np.searchsorted(t_end_s, want - 0.5 * dt_nom, side="left") + 1  # samples consumed
@@ -396,13 +415,17 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
         i = int(np.argmax(fix_keep))
         fix_first = (fx["lat_deg"][i] * DEG, fx["lon_deg"][i] * DEG, fx["height_m"][i])
     moving = first_motion(fx, fix_keep) if (fx is not None and len(fix_t) and "/ins/nav" not in log.nav) else None
-    x0 = initial_state(log, cfg, dth, dvv, dt_nom, fix_first, t, t0_ns, moving)
+    if start is None:
+        x0 = initial_state(log, cfg, dth, dvv, dt_nom, fix_first, t, t0_ns, moving)
+    else:
+        x0 = {k: np.array(start["x"][k], float) for k in ("C", "r", "v", "z", "aux")}
+        x0["source"] = start["source"]
     track = table_track(log)
     # a rotating IMU: the state is the sensor frame's attitude; the table turns it against the hull
     C_sb = None
     if track is not None:
         C_sb = np.swapaxes(track.C_bs(node_t), -1, -2)  # refuses (LogError) times the readings do not cover
-        if "heading_sigma_deg" not in x0:  # /ins/nav gives the hull's attitude
+        if "heading_sigma_deg" not in x0 and start is None:  # /ins/nav gives the hull's attitude
             x0["C"] = x0["C"] @ np.swapaxes(C_sb[0], -1, -2)
         warnings.append(f"rotating IMU ({track.mode}): biases are estimated in sensor axes; the hull attitude "
                         f"comes through the table angles of /imu/table")
@@ -416,7 +439,9 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
     logm = headm = None
     t_end_s = t / 1e9
     recs = log.json_topics.get("/log") if cfg.use_log else None
-    use_aux = bool(recs)
+    if start is not None and not start["use_aux"]:
+        recs = None  # a window keeps the voyage's state layout: no log in its first window, none at all
+    use_aux = bool(recs) if start is None else bool(start["use_aux"])
     if recs:
         logm = aiding.log_speed_aids(recs, node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n, rejected)
     recs = log.json_topics.get("/heading") if cfg.use_heading else None
@@ -426,7 +451,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
     h_ref_samples = None
     if heightm["topic"] == "/depth" and len(heightm["node"]):
         h_ref_samples = np.interp(np.arange(n_samp), node_n[heightm["node"]], heightm["z"])
-    zupt = np.nonzero(node_t - t0_ns / 1e9 <= cfg.dock_s + 1e-9)[0] if cfg.dock_s > 0 else np.zeros(0, int)
+    zupt = np.nonzero(node_t - grid_t0_ns / 1e9 <= cfg.dock_s + 1e-9)[0] if cfg.dock_s > 0 else np.zeros(0, int)
     sf_prior = None
     if cfg.estimate_scale_factors:
         sf_prior = (np.full(3, cfg.gyro_sf_sigma_ppm * PPM), np.full(3, cfg.accel_sf_sigma_ppm * PPM))
@@ -445,7 +470,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig) -> Prepared:
                   np.full(3, cfg.init_pos_sigma_m), np.full(3, vel_sig)]
     return Prepared(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
                     prior, gaps, rejected, warnings, cfg, t, dth, dvv, dt_nom, n_thinned, pre_whiten, mean_input,
-                    sf_prior, C_sb, h_ref_samples, sample_rep)
+                    sf_prior, C_sb, h_ref_samples, sample_rep, start)
 
 
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
@@ -582,11 +607,13 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     ones = {"fix": np.ones(nf), "head": np.ones(len(p.headm["node"])) if p.headm else np.zeros(0),
             "log": np.ones(len(p.logm["node"])) if p.logm else np.zeros(0)}
     # the prior of the first node, in scaled coordinates
-    x0 = State(p.x0["C"][None], p.x0["r"][None], p.x0["v"][None], np.zeros((1, L.nz)), np.zeros((1, L.n_aux)))
+    z0 = np.asarray(p.x0.get("z", np.zeros(L.nz)), float)  # a fixed-lag window carries them on
+    aux0 = np.asarray(p.x0.get("aux", np.zeros(L.n_aux)), float)
+    x0 = State(p.x0["C"][None], p.x0["r"][None], p.x0["v"][None], z0[None], aux0[None])
     _, _, (A0,), b0 = prior_block(p, L, x0)
     A0s = A0[0] * s[None, :]
-    Pk = np.linalg.inv(A0s.T @ A0s)
-    Ck, rk, vk, zk, auxk = p.x0["C"], p.x0["r"], p.x0["v"], np.zeros(L.nz), np.zeros(L.n_aux)
+    Pk = np.linalg.pinv(A0s.T @ A0s) if p.start is not None else np.linalg.inv(A0s.T @ A0s)
+    Ck, rk, vk, zk, auxk = p.x0["C"], p.x0["r"], p.x0["v"], z0, aux0
     all_fix = np.ones(nf, bool)
     streak = streak_v = 0
     reinit: list[int] = []
@@ -840,9 +867,36 @@ class _Shifted:
             setattr(self, name, _ShiftedArray(getattr(x, name), off))
 
 
+def node_local(L: Layout, x, k: int, x_lin, k_lin: int = 0) -> NDArray:
+    """``x (-) x_lin`` of node ``k`` of ``x`` against node ``k_lin`` of ``x_lin``: rotation (body
+    axes, rad), position, velocity, bias and auxiliary states (natural units)."""
+    d = np.zeros(L.D)
+    d[0:3] = log_so3(x_lin.C[k_lin].T @ x.C[k])
+    d[3:6] = x.r[k] - x_lin.r[k_lin]
+    d[6:9] = x.v[k] - x_lin.v[k_lin]
+    d[L.za.start:L.zg.stop] = x.z[k] - x_lin.z[k_lin]
+    if L.aux.stop > L.aux.start:
+        d[L.aux] = x.aux[k] - x_lin.aux[k_lin]
+    return d
+
+
+def carried_prior_block(p: Prepared, L: Layout, x: State):
+    """A fixed-lag window's first-node prior: the marginal ``| A (x (-) x_lin) - b |`` of the
+    voyage before the window (``p.start["prior"]``, natural units), carried over from the window
+    before (:mod:`.streaming`)."""
+    A, b, xl = p.start["prior"]
+    x_lin = State(np.asarray(xl["C"])[None], np.asarray(xl["r"])[None], np.asarray(xl["v"])[None],
+                  np.asarray(xl["z"])[None], np.asarray(xl["aux"])[None])
+    res = A @ node_local(L, x, 0, x_lin) - b
+    return ("prior", np.array([[0]]), [np.asarray(A)[None]], res[None])
+
+
 def prior_block(p: Prepared, L: Layout, x: State):
     """The prior of the first node: attitude (level and heading, in the level frame), position,
-    velocity about the initial state; the bias and auxiliary states about zero."""
+    velocity about the initial state; the bias and auxiliary states about zero. In a fixed-lag
+    window of a streamed smooth, the marginal prior carried over (:func:`carried_prior_block`)."""
+    if p.start is not None:
+        return carried_prior_block(p, L, x)
     d = np.zeros(L.D)
     d[0:3] = log_so3(p.x0["C"].T @ x.C[0])
     d[3:6] = x.r[0] - p.x0["r"]
