@@ -121,6 +121,34 @@ def decode_imu_block(data: bytes) -> tuple[NDArray, NDArray, NDArray]:
     return t0 + off.astype(np.int64), dth * qt, dv * qv
 
 
+def _encode_counts(x: NDArray, q: float, residual: NDArray) -> NDArray:
+    """Counts of ``x / q`` rounded to the nearest, the remainder carried in ``residual`` (in
+    place), one sample after the other (numba)."""
+    return _encode_kernel()(x, q, residual)
+
+
+_KERNEL: list = []
+
+
+def _encode_kernel():
+    if not _KERNEL:
+        import numba
+
+        @numba.njit(cache=True)
+        def kernel(x, q, residual):  # pragma: no cover - compiled
+            out = np.empty(x.shape)
+            for i in range(x.shape[0]):
+                for j in range(3):
+                    c = residual[j] + x[i, j] / q
+                    k = np.floor(c + 0.5)
+                    residual[j] = c - k
+                    out[i, j] = k
+            return out
+
+        _KERNEL.append(kernel)
+    return _KERNEL[0]
+
+
 class CountEncoder:
     """Turns float increments into integer counts, carrying the remainder between samples."""
 
@@ -129,11 +157,11 @@ class CountEncoder:
         self.residual = np.zeros(3)
 
     def encode(self, x: NDArray) -> NDArray:
-        """Counts (n, 3) int32 for increments (n, 3); raises if a count overflows int32."""
-        c = self.residual + np.cumsum(x / self.q, axis=0)
-        total = np.floor(c + 0.5)
-        counts = np.diff(np.vstack([np.zeros((1, 3)), total]), axis=0)
-        self.residual = c[-1] - total[-1]
+        """Counts (n, 3) int32 for increments (n, 3); raises if a count overflows int32.
+
+        Sample by sample (:func:`_encode_counts`), so that the counts do not depend on how a
+        record is cut into calls: a voyage simulated in blocks of any length is the same."""
+        counts = _encode_counts(np.ascontiguousarray(x, float), float(self.q), self.residual)
         if np.abs(counts).max(initial=0) >= 2**31 - 1:
             raise ValueError("IMU increment overflows the log encoding (rate too high for the sample interval)")
         return counts.astype(np.int32)

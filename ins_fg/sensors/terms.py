@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import lfilter
@@ -162,7 +163,9 @@ class RandomWalk(Term):
     state: NDArray = field(default_factory=lambda: np.zeros(3))
 
     def apply(self, x, t_s, dt_s):
-        b = self.state + np.cumsum(self.K_rts * np.sqrt(dt_s) * self.rng.standard_normal(x.shape), axis=0)
+        # summed on from the state in sample order, so that the walk does not depend on the block length
+        w = self.K_rts * np.sqrt(dt_s) * self.rng.standard_normal(x.shape)
+        b = np.cumsum(np.vstack([self.state[None, :], w]), axis=0)[1:]
         self.state = b[-1].copy()
         return x + b * dt_s
 
@@ -189,6 +192,20 @@ class Harmonic(Term):
                 "harmonic_phase_rad": np.asarray(self.phase_rad).tolist()}
 
 
+@numba.njit(cache=True)
+def _pulses(x, q, residual):  # pragma: no cover - compiled
+    """Whole pulses of weight ``q`` in ``residual + x`` sample by sample, times ``q``; the
+    remainder carried in ``residual`` (in place)."""
+    out = np.empty(x.shape)
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            c = residual[j] + x[i, j]
+            k = np.floor(c / q)
+            residual[j] = c - k * q
+            out[i, j] = k * q
+    return out
+
+
 @dataclass
 class Quantisation(Term):
     """Pulse output of weight ``q``: the remainder is carried, so the sum is exact to one pulse."""
@@ -197,11 +214,8 @@ class Quantisation(Term):
     residual: NDArray = field(default_factory=lambda: np.zeros(3))
 
     def apply(self, x, t_s, dt_s):
-        c = self.residual + np.cumsum(x, axis=0)
-        counts = np.floor(c / self.q)
-        out = np.diff(np.vstack([np.zeros((1, 3)), counts]), axis=0) * self.q
-        self.residual = c[-1] - counts[-1] * self.q
-        return out
+        # sample by sample, so that the pulses do not depend on the block length
+        return _pulses(np.ascontiguousarray(x, float), float(self.q), self.residual)
 
     def truth(self):
         return {"quantum": self.q}

@@ -1,0 +1,157 @@
+"""Month-long strapdown voyages (issue 13): time and peak memory of simulation, fixed-lag and batch
+smoothing, and the fixed-lag memory curve, printed and written as JSON, not asserted.
+
+Parts (``--part``, default ``simulate,fixed-lag``):
+
+* ``simulate``: ``ins-fg simulate default`` for ``--days`` days at ``--rate`` Hz with fixes every
+  ``--fix-interval`` (no resets; the default scenario's EM log and gyrocompass), into ``--dir``.
+* ``fixed-lag``: the streamed fixed-lag smoother on that log (``--window``, ``--lag``), in a
+  child process; the child reports its resident set after every window (the memory curve).
+* ``batch``: ``ins-fg smooth`` (batch) on the same log, in a child process.
+
+Every child runs under a resident-set guard: the parent reads its ``VmRSS`` every second and
+stops it (SIGKILL) above ``--mem-limit-gb``; each child's peak (``VmHWM``, ``ru_maxrss`` from
+``wait4``) and wall time are recorded. For the 90-day curve use ``--days 90 --rate 10``.
+
+Run: ``.venv/bin/python benchmarks/bench_month.py --dir /tmp/month --days 30 --rate 50``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+
+FIXED_LAG_CHILD = r"""
+import sys, time
+sys.path.insert(0, {root!r})
+from ins_fg.smoother import SmootherConfig
+from ins_fg.smoothing import streaming
+wall0 = time.perf_counter()
+cfg = SmootherConfig(method="fixed-lag", window_s={window}, lag_s={lag}, checkpoint_dir={ckpt!r})
+def hook(w, info):
+    print(f"WINDOW {{w}} {{info['t_s']:.1f}} {{info['rss_mb']:.1f}} {{time.perf_counter() - wall0:.1f}}", flush=True)
+sol = streaming.smooth_raw_imu_stream({log!r}, cfg, wall0, on_window=hook)
+sol.to_mcap({out!r})
+import json
+s = sol.summary
+print("SUMMARY " + json.dumps({{k: s[k] for k in ("nodes", "iterations", "converged", "runtime_s", "peak_rss_mb",
+                                             "time_split_s", "measurements", "fixed_lag")}}, default=str), flush=True)
+"""
+
+
+def _status(pid: int) -> dict:
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    out[line.split(":")[0]] = int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return out
+
+
+def run_child(cmd: list[str], limit_mb: float, log_path: Path, every_s: float = 1.0) -> dict:
+    """Run ``cmd``; sample its resident set; kill it above ``limit_mb``. Returns wall time, exit
+    status, peak RSS (MiB), the RSS samples ``[(t_s, rss_mb)]`` and its stdout lines."""
+    t0 = time.perf_counter()
+    with open(log_path, "w") as logf:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=logf, text=True, cwd=ROOT,
+                                env={**os.environ, "PYTHONPATH": str(ROOT)})
+        os.set_blocking(proc.stdout.fileno(), False)
+        samples, lines, hwm, killed = [], [], 0.0, False
+        buf = ""
+        while True:
+            st = _status(proc.pid)
+            if "VmRSS" in st:
+                samples.append((round(time.perf_counter() - t0, 1), st["VmRSS"]))
+                hwm = max(hwm, st.get("VmHWM", 0.0))
+                if st["VmRSS"] > limit_mb and not killed:
+                    proc.send_signal(signal.SIGKILL)
+                    killed = True
+            try:
+                chunk = proc.stdout.read()
+            except (BlockingIOError, TypeError):
+                chunk = None
+            if chunk:
+                buf += chunk
+                *done, buf = buf.split("\n")
+                for ln in done:
+                    lines.append(ln)
+                    logf.write(ln + "\n")
+                    logf.flush()
+            pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                rest = proc.stdout.read() or ""
+                lines.extend((buf + rest).splitlines())
+                break
+            time.sleep(every_s)
+    return {"cmd": " ".join(cmd[:4]), "wall_s": time.perf_counter() - t0, "exit": os.waitstatus_to_exitcode(status),
+            "killed_over_limit": killed, "peak_rss_mb": max(hwm, ru.ru_maxrss / 1024.0), "rss_samples": samples,
+            "lines": lines}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dir", default="/tmp/ins_fg_month", help="where the logs and results go")
+    ap.add_argument("--days", type=float, default=30.0)
+    ap.add_argument("--rate", type=float, default=50.0, help="IMU rate, Hz")
+    ap.add_argument("--fix-interval", default="1h")
+    ap.add_argument("--window", type=float, default=7200.0, help="fixed-lag window, s")
+    ap.add_argument("--lag", type=float, default=3600.0, help="fixed-lag lag, s")
+    ap.add_argument("--part", default="simulate,fixed-lag", help="comma-separated: simulate, fixed-lag, batch")
+    ap.add_argument("--log", help="an existing log to smooth (skips simulate)")
+    ap.add_argument("--checkpoint", help="fixed-lag checkpoint directory (resumes a stopped benchmark run)")
+    ap.add_argument("--mem-limit-gb", type=float, default=10.0)
+    ap.add_argument("--curve-every", type=int, default=24, help="print the RSS every N windows")
+    a = ap.parse_args(argv)
+    d = Path(a.dir)
+    d.mkdir(parents=True, exist_ok=True)
+    parts = set(a.part.split(","))
+    tag = f"{a.days:g}d_{a.rate:g}hz"
+    log = Path(a.log) if a.log else d / f"month_{tag}.mcap"
+    res_path = d / f"bench_month_{tag}.json"
+    results = json.loads(res_path.read_text()) if res_path.exists() else {}
+    limit = a.mem_limit_gb * 1024.0
+    if "simulate" in parts and not a.log:
+        r = run_child([PY, "-m", "ins_fg", "simulate", "default", "-o", str(log), "--hours", str(24 * a.days), "--rate",
+                       str(a.rate), "--fix-interval", a.fix_interval, "--summary", str(d / f"sim_{tag}.json"), "-q"],
+                      limit, d / f"sim_{tag}.log", every_s=5.0)
+        results["simulate"] = {k: v for k, v in r.items() if k not in ("lines", "rss_samples")}
+        results["simulate"]["log_bytes"] = log.stat().st_size if log.exists() else None
+        print(f"simulate {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}", flush=True)
+    if "fixed-lag" in parts:
+        code = FIXED_LAG_CHILD.format(root=str(ROOT), window=a.window, lag=a.lag, ckpt=a.checkpoint, log=str(log),
+                                      out=str(d / f"fixed_lag_{tag}.mcap"))
+        r = run_child([PY, "-c", code], limit, d / f"fixed_lag_{tag}.log")
+        curve = [tuple(float(x) for x in ln.split()[1:]) for ln in r["lines"] if ln.startswith("WINDOW")]
+        summ = next((json.loads(ln[8:]) for ln in r["lines"] if ln.startswith("SUMMARY ")), None)
+        results["fixed_lag"] = {**{k: v for k, v in r.items() if k not in ("lines",)}, "windows": curve,
+                                "summary": summ, "window_s": a.window, "lag_s": a.lag}
+        print(f"fixed-lag {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}, "
+              f"{len(curve)} windows", flush=True)
+        print("  window  voyage_h  rss_MiB  wall_s")
+        for i, (w, t, rss, wall) in enumerate(curve):
+            if i % a.curve_every == 0 or i == len(curve) - 1:
+                print(f"  {int(w):6d}  {t / 3600:8.1f}  {rss:7.0f}  {wall:6.0f}")
+    if "batch" in parts:
+        r = run_child([PY, "-m", "ins_fg", "smooth", str(log), "-o", str(d / f"batch_{tag}.mcap"), "--summary",
+                       str(d / f"batch_{tag}.json")], limit, d / f"batch_{tag}.log", every_s=2.0)
+        results["batch"] = {k: v for k, v in r.items() if k not in ("lines",)}
+        print(f"batch {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}"
+              f"{' (stopped at the memory limit)' if r['killed_over_limit'] else ''}", flush=True)
+    res_path.write_text(json.dumps(results, indent=1, default=str))
+    print(f"results: {res_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
