@@ -1,6 +1,6 @@
 """Month-long logs: time-range reads, the streamed fixed-lag smoother and its checkpoints.
 
-A 3 h, 10 Hz voyage with fixes every 30 min, log and heading, smoothed in 1 h windows with a
+A 2 h, 10 Hz voyage with fixes every 30 min, log and heading, smoothed in 50 min windows with a
 20 min lag (four windows): the streamed smoother (which reads the log window by window) against
 the in-memory fixed-lag and batch smoothers, and a run stopped after its second window and
 resumed from its checkpoint against an uninterrupted one.
@@ -18,15 +18,15 @@ from ins_fg.smoother import SmootherConfig, SmootherError, smooth
 from ins_fg.smoothing import streaming
 
 SEA = {"roll_amp_deg": 5.0, "pitch_amp_deg": 2.0, "yaw_amp_deg": 1.0, "heave_amp_m": 1.0}
-CFG = dict(method="fixed-lag", window_s=3600.0, lag_s=1200.0, node_interval_s=20.0)
+CFG = dict(method="fixed-lag", window_s=3000.0, lag_s=1200.0, node_interval_s=30.0)
 ARRAYS = ("t_s", "r_e_m", "v_e_mps", "C_eb", "pos_sigma_ned_m", "vel_sigma_ned_mps", "rpy_sigma_deg",
           "gyro_bias_degph", "accel_bias_ug", "current_ned_mps", "log_scale_ppm")
 
 
 @pytest.fixture(scope="module")
 def voyage(tmp_path_factory):
-    path = tmp_path_factory.mktemp("stream") / "v3h.mcap"
-    sc = scenario(voyage={"duration_h": 3.0, "route": [[45.0, -30.0], [45.5, -22.0]], "speed_kn": 15.0}, sea=SEA,
+    path = tmp_path_factory.mktemp("stream") / "v2h.mcap"
+    sc = scenario(voyage={"duration_h": 2.0, "route": [[45.0, -30.0], [45.5, -22.0]], "speed_kn": 15.0}, sea=SEA,
                   ins={"rate_hz": 10.0}, gyro={"preset": "nav_rlg"}, accel={"preset": "nav_rlg"},
                   fixes={"interval_h": 0.5, "sigma_m": 10.0}, log={"enabled": True}, heading={"enabled": True})
     simulate(sc, path)
@@ -40,33 +40,33 @@ def streamed(voyage):
 
 def test_a_time_range_read_is_the_slice_of_the_full_read(voyage):
     full = read_log(voyage)
-    part = read_log(voyage, time_range_s=(3600.0, 5400.0))
-    m = (full.imu_t_ns > 3600e9) & (full.imu_t_ns <= 5400e9)
+    part = read_log(voyage, time_range_s=(1800.0, 3600.0))
+    m = (full.imu_t_ns > 1800e9) & (full.imu_t_ns <= 3600e9)
     assert np.array_equal(part.imu_t_ns, full.imu_t_ns[m])
     assert np.array_equal(part.imu_dtheta_rad, full.imu_dtheta_rad[m])
     assert np.array_equal(part.imu_dv_mps, full.imu_dv_mps[m])
     for topic in ("/log", "/heading"):
-        want = [r for r in full.json_topics[topic] if 3600.0 <= r["t_s"] <= 5400.0]
+        want = [r for r in full.json_topics[topic] if 1800.0 <= r["t_s"] <= 3600.0]
         assert part.json_topics[topic] == want
-    np.testing.assert_array_equal(part.fixes["t_s"], [3600.0, 5400.0])
-    assert np.all((part.nav["/ins/nav"].t_s >= 3600.0) & (part.nav["/ins/nav"].t_s <= 5400.0))
+    np.testing.assert_array_equal(part.fixes["t_s"], [1800.0, 3600.0])
+    assert np.all((part.nav["/ins/nav"].t_s >= 1800.0) & (part.nav["/ins/nav"].t_s <= 3600.0))
 
 
 def test_streamed_fixed_lag_against_batch_smoothing(voyage, streamed):
     log = read_log(voyage)
-    batch = smooth(log, SmootherConfig(node_interval_s=20.0))
+    batch = smooth(log, SmootherConfig(node_interval_s=30.0))
     s = streamed.summary
     assert s["fixed_lag"]["streamed"] and s["fixed_lag"]["windows"] == 4
-    assert s["fixed_lag"]["max_window_nodes"] <= 3600 / 20 + 3
+    assert s["fixed_lag"]["max_window_nodes"] <= 3000 / 30 + 3
     np.testing.assert_array_equal(streamed.t_s, batch.t_s)
     # every measurement is counted once, in the window that made its node final
     for topic in ("/fix", "/log", "/heading"):
         a, b = s["measurements"][topic], batch.summary["measurements"][topic]
         assert a["used"] + a["rejected"] == b["used"] + b["rejected"], topic
     assert s["measurements"]["/imu"]["used"] == batch.summary["measurements"]["/imu"]["used"]
-    # the nodes the first window made final (t < 2401 s) are the batch solution of its data
-    first = smooth(read_log(voyage, time_range_s=(-1e9, 3601.0)), SmootherConfig(node_interval_s=20.0))
-    n = int(np.searchsorted(streamed.t_s, 2401.0))
+    # the nodes the first window made final (t < 1801 s) are the batch solution of its data
+    first = smooth(read_log(voyage, time_range_s=(-1e9, 3001.0)), SmootherConfig(node_interval_s=30.0))
+    n = int(np.searchsorted(streamed.t_s, 1801.0))
     assert np.all(np.abs(streamed.r_e_m[:n] - first.r_e_m[:n]).max(axis=1) < 0.02 * first.pos_sigma_ned_m[:n].min(axis=1))
     np.testing.assert_allclose(streamed.pos_sigma_ned_m[:n], first.pos_sigma_ned_m[:n], rtol=0.01)
     e, i2, _ = node_errors(streamed, log)
@@ -80,7 +80,7 @@ def test_streamed_fixed_lag_against_batch_smoothing(voyage, streamed):
 
 def test_one_streamed_window_is_the_batch_solution_bit_for_bit(voyage):
     one = smooth(str(voyage), SmootherConfig(**dict(CFG, window_s=36000.0)))
-    batch = smooth(read_log(voyage), SmootherConfig(node_interval_s=20.0))
+    batch = smooth(read_log(voyage), SmootherConfig(node_interval_s=30.0))
     assert one.summary["fixed_lag"]["windows"] == 1
     for k in ARRAYS:
         np.testing.assert_array_equal(getattr(one, k), getattr(batch, k), err_msg=k)
