@@ -132,3 +132,37 @@ def test_cli_checkpoint_needs_fixed_lag(voyage, tmp_path, capsys):
     out = tmp_path / "sol.mcap"
     assert main(["smooth", str(voyage), "-o", str(out), "--checkpoint", str(tmp_path / "c")]) == 2
     assert "fixed-lag" in capsys.readouterr().err and not out.exists()
+
+
+def test_sigterm_then_resume_from_the_command_line(voyage, streamed, tmp_path):
+    """``ins-fg smooth --checkpoint DIR`` stopped by SIGTERM after its first window: it exits 143
+    with no partial file, and the same command started again finishes with the solution of an
+    uninterrupted run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    cdir, out = tmp_path / "ckpt", tmp_path / "sol.mcap"
+    cmd = [sys.executable, "-m", "ins_fg", "smooth", str(voyage), "-o", str(out), "--method", "fixed-lag",
+           "--window", "3000s", "--lag", "1200s", "--node-interval", "30s", "--checkpoint", str(cdir)]
+    root = str(Path(__file__).resolve().parent.parent)
+    env = {**__import__("os").environ, "PYTHONPATH": root}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=root)
+    t0 = time.time()
+    while not (cdir / "state.pkl").exists() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143, err.decode()
+    assert not out.exists() and not [p for p in tmp_path.rglob("*.part")]
+    assert (cdir / "state.pkl").exists()
+    done = subprocess.run(cmd, capture_output=True, env=env, cwd=root, timeout=600)
+    assert done.returncode == 0, done.stderr.decode()
+    nav = read_log(out).nav["/solution/nav"]
+    lat, lon, h, _, _ = streamed.geodetic()
+    np.testing.assert_allclose(nav.t_s, streamed.t_s, atol=1e-9)
+    np.testing.assert_allclose(nav.lat_deg, lat, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(nav.lon_deg, lon, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(nav.height_m, h, rtol=0, atol=1e-6)
