@@ -166,3 +166,16 @@ def test_sigterm_then_resume_from_the_command_line(voyage, streamed, tmp_path):
     np.testing.assert_allclose(nav.lat_deg, lat, rtol=0, atol=1e-9)
     np.testing.assert_allclose(nav.lon_deg, lon, rtol=0, atol=1e-9)
     np.testing.assert_allclose(nav.height_m, h, rtol=0, atol=1e-6)
+
+
+def test_iter_imu_gives_the_record_span_by_span(voyage):
+    from ins_fg.io.mcap_log import iter_imu
+
+    full = read_log(voyage, topics=["/imu"])
+    parts = list(iter_imu(voyage, 1000.0))
+    assert len(parts) == 8  # 7200 s in spans of 1000 s
+    t = np.concatenate([p[0] for p in parts])
+    assert np.array_equal(t, full.imu_t_ns)
+    assert np.array_equal(np.concatenate([p[1] for p in parts]), full.imu_dtheta_rad)
+    assert np.array_equal(np.concatenate([p[2] for p in parts]), full.imu_dv_mps)
+    assert all(p[0][-1] - p[0][0] < 1000e9 for p in parts)

@@ -1256,6 +1256,45 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
 
 
+def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | None = None,
+             topic: str = "/imu") -> Iterator[tuple[NDArray, NDArray, NDArray]]:
+    """The ``/imu`` samples of a log in spans of ``span_s`` seconds, ``(t_ns, dtheta_rad,
+    dv_mps)`` per span (times since the voyage start), each read by :func:`read_log` with
+    ``time_range_s`` (only the chunks of the span are decompressed), so a month-long record is
+    never held whole. Spans cover ``(t0_s, t0_s + span_s]``, ... up to ``t1_s`` (default: the last
+    message of the log, from its summary; without one, until a span holds no sample); an empty
+    span yields nothing."""
+    if not span_s > 0:
+        raise ValueError(f"iter_imu: span_s must be > 0, got {span_s}")
+    base = log_start_ns(path)
+    if t1_s is None:
+        end = _log_end_ns(path)
+        t1_s = (end - (base or 0)) / 1e9 + 1e-9 if end is not None else None
+    lo = t0_s
+    while t1_s is None or lo < t1_s:
+        hi = lo + span_s if t1_s is None else min(lo + span_s, t1_s)
+        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base)
+        if part.imu_t_ns is not None:
+            yield part.imu_t_ns, part.imu_dtheta_rad, part.imu_dv_mps
+        elif t1_s is None and lo > t0_s:
+            return  # no summary to say where the record ends: the first empty span ends it
+        lo = hi
+
+
+def _log_end_ns(path: str | Path) -> int | None:
+    """The last message log time of a log with a summary (its statistics), else None."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(path, "rb") as f:
+            summ = SeekingReader(f).get_summary()
+    except Exception:  # no usable summary: the caller reads on until the record ends
+        return None
+    if summ is None or summ.statistics is None:
+        return None
+    return int(summ.statistics.message_end_time)
+
+
 def log_start_ns(path: str | Path) -> int | None:
     """The voyage start (Unix ns) a log's metadata states, or None (no chunk is decompressed when
     the file has its summary)."""
