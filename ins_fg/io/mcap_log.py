@@ -617,9 +617,11 @@ class _Collector:
         return slot
 
     def _imu_sink(self, topic: str) -> None:
-        """Make the IMU sink on the first block; refuse blocks on a second topic."""
+        """Make the IMU sink on the first block; refuse blocks on a second topic. A time range
+        reads a part of the record: the whole file's counts are no guide, the arrays grow."""
         if self.imu is None:
-            self.imu, self.imu_topic = _ImuSink(self.imu_blocks_hint, self.imu_samples_hint), topic
+            hints = (0, 0) if self.time_range is not None else (self.imu_blocks_hint, self.imu_samples_hint)
+            self.imu, self.imu_topic = _ImuSink(*hints), topic
         elif topic != self.imu_topic:
             raise LogError(f"{self.path}: IMU blocks on two topics ({self.imu_topic} and {topic}); "
                            f"read one of them with topics=[...]")
