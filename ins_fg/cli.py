@@ -114,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
     m.add_argument("--checkpoint", metavar="DIR", help="fixed lag: store each window's result in DIR and resume from "
                    "it if the run stops (the log and settings must be the same)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no progress line (shown only when stderr is a terminal)")
 
     pr = sub.add_parser("predict", help="apply an ESG drift calibration forward on a leg without fixes",
                         description=PREDICT_HELP)
@@ -293,14 +294,19 @@ def _smooth(a: argparse.Namespace) -> int:
         over["checkpoint_dir"] = a.checkpoint
     if over:
         cfg = replace(cfg, **over)
-    sol = smooth(a.log, cfg)
+    progress = None
+    if not a.quiet and sys.stderr.isatty():
+        from .progress import TtyProgress
+
+        progress = TtyProgress()
+    sol = smooth(a.log, cfg, progress=progress)
     sol.to_mcap(a.output)
     s = sol.summary
     meas = ", ".join(f"{t} {m['used']} used/{m['rejected']} rejected" for t, m in s["measurements"].items() if t != "/imu")
     fit = s.get("fit", {})
     print(f"wrote {a.output}: {s['nodes']} nodes ({s['method']}), {s['iterations']} iterations, "
-          f"{'converged' if s.get('converged') else 'NOT converged'}, {s['runtime_s']:.1f} s; {meas}; fit "
-          f"{'ok' if fit.get('ok') else 'POOR'} (chi2/dof {fit.get('cost_per_dof', float('nan')):.2f})")
+          f"{'converged' if s['converged'] else 'NOT converged'}, {s['runtime_s']:.1f} s; {meas}; fit "
+          f"{'ok' if fit['ok'] else 'POOR'} ({fit['status']}, chi2/dof {fit.get('cost_per_dof', float('nan')):.2f})")
     for w in s["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if a.summary:
@@ -319,7 +325,8 @@ def _predict(a: argparse.Namespace) -> int:
     pr = s["prediction"]
     print(f"wrote {a.output}: {s['nodes']} nodes from {pr['start_s'] / 3600:.2f} h "
           f"({'the calibration end' if pr['from_calibration_end'] else 'the log start'}), final position sigma "
-          f"{math.hypot(*sol.pos_sigma_ned_m[-1, :2]):.0f} m, {s['runtime_s']:.1f} s")
+          f"{math.hypot(*sol.pos_sigma_ned_m[-1, :2]):.0f} m, {s['runtime_s']:.1f} s; "
+          f"{'converged' if s['converged'] else 'NOT converged'}, fit {s['fit']['status']}")
     for w in s["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if a.summary:

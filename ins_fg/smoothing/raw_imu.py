@@ -30,7 +30,7 @@ from factors import earth_imu as fimu
 from factors import measurements as fmeas
 from factors import robust as frobust
 
-from .. import frames
+from .. import frames, progress
 from ..alignment import gyrocompass
 from ..earth import OMEGA_IE_RADPS
 from ..ins import strapdown
@@ -1135,6 +1135,8 @@ class RawImuProblem:
     n_nodes : int
     weights : Weights, the robust (IRLS) weights of the fixes, heading and log measurements.
     fix_active : (n_fixes,) bool, the fixes that take part (set per optimisation stage).
+    seams : dict, ``{k: State of nodes k, k + 1}``: after a fixed-lag smooth, the window
+        solution at each seam between windows (for :meth:`fit_status`); empty after a batch.
     """
 
     def __init__(self, p: Prepared, layout: Layout | None = None) -> None:
@@ -1145,6 +1147,7 @@ class RawImuProblem:
         self.n_nodes = len(p.node_t)
         self.weights = Weights(p)
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
+        self.seams: dict[int, State] = {}
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
@@ -1191,6 +1194,8 @@ class RawImuProblem:
              "heading": 1.0 - rejected.get("heading", np.zeros(len(p.headm["node"]) if p.headm else 0, bool)),
              "log": 1.0 - rejected.get("log", np.zeros(len(p.logm["node"]) if p.logm else 0, bool))}
         blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
+        if self.seams:
+            blocks = self._seams_at_window_solutions(blocks)
         counts = {}
         for kind, _, _, b in blocks:
             if kind == "fix":
@@ -1203,6 +1208,27 @@ class RawImuProblem:
         if p.heightm["topic"] == "/depth":
             topic_of = dict(TOPIC_OF, height="/depth")
         return fit_status(blocks, counts, topic_of)
+
+    def _seams_at_window_solutions(self, blocks: list) -> list:
+        """``blocks`` with the between rows of every fixed-lag seam (the interval ``k -> k + 1``
+        whose node ``k`` became final in one window and node ``k + 1`` in the next) evaluated at
+        the solution of the window that marginalised it (:attr:`seams`), where the two nodes were
+        solved together; the final chain holds node ``k`` of one window and ``k + 1`` of the next."""
+        w = self.weights
+        none = np.zeros(len(self.p.fixes["node"]), bool)
+        out = []
+        for kind, keys, A, b in blocks:
+            if kind == "between":
+                b = b.copy()
+                row = {int(k): j for j, k in enumerate(keys[:, 0])}
+                for k, xs in self.seams.items():
+                    if k in row:
+                        (blk,) = [bb for kd, _, _, bb in residual_blocks(
+                            self.p, self.L, xs, w.fix, w.head, w.log, none, k, k + 1, None, bhi=k + 1, xoff=k,
+                            with_prior=False) if kd == "between"]
+                        b[row[k]] = blk[0]
+            out.append((kind, keys, A, b))
+        return out
 
     def interval_blocks(self, x_local: State, k: int) -> list:
         """The rows of node interval ``k -> k + 1`` alone: its between factor and the
@@ -1235,9 +1261,11 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     Solution, see :func:`ins_fg.smoother.smooth`.
     """
     t_a = time.perf_counter()
+    progress.report("preintegrate")
     p = prepare(log, cfg)
     t_b = time.perf_counter()
     prob = RawImuProblem(p)
+    progress.report("initial guess")
     x, fix_gate, stats = start_state(p, cfg, prob.L)
     stats["read_s"] = read_s
     stats["preintegrate_s"] = t_b - t_a
@@ -1245,6 +1273,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     if cfg.method == "fixed-lag":
         return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
     # stage 1: least squares on the fixes that pass the forward filter's test
+    progress.report("solve")
     prob.fix_active = fix_gate
     x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats)
     # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
@@ -1253,6 +1282,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
         x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats)
     stats["fix_active"] = prob.fix_active
     t_c = time.perf_counter()
+    progress.report("marginals")
     cov = solver.marginals(prob, x).nodes
     stats["marginals_s"] = time.perf_counter() - t_c
     sol = make_solution(prob, x, cov, log, stats, noise_src)
@@ -1279,8 +1309,17 @@ def _fixed_lag(prob: RawImuProblem, log: VoyageLog, x: State, fix_gate: NDArray,
                                      max_iterations=cfg.max_iterations, stats=stats)
         return xw
 
-    x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats)
+    seams: dict[int, State] = {}
+
+    def on_final(xw: State, lo: int, cut: int) -> None:
+        # the interval cut - 1 -> cut at this window's solution (the next one moves node cut only)
+        if cut < prob.n_nodes:
+            seams[cut - 1] = xw.sub(cut - 1, cut + 1)
+
+    x, marg, info = solver.fixed_lag(prob, x, p.node_t, cfg.window_s, cfg.lag_s, optimise, stats, on_final)
+    prob.seams = seams
     sol = make_solution(prob, x, marg.nodes, log, stats, noise_src)
-    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info}
+    sol.summary["fixed_lag"] = {"window_s": cfg.window_s, "lag_s": cfg.lag_s, **info,
+                                "seams_fit_at_window_solution": len(seams)}
     finish_summary(sol.summary, wall0)
     return sol

@@ -40,6 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import progress
 from ..errors import InsFgError
 
 STATIC = -1
@@ -596,7 +597,7 @@ def without_node(blocks: list, k: int) -> list:
 
 
 def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: float, optimise,
-              stats: dict | None = None) -> tuple[Any, Marginals, dict]:
+              stats: dict | None = None, on_final=None) -> tuple[Any, Marginals, dict]:
     """Fixed-lag smoothing: the problem's factors in a sliding window of bounded size.
 
     The window holds the nodes of ``window_s``. After ``optimise`` has solved it, the nodes older
@@ -616,6 +617,11 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
         ``[lo, hi)`` (for example one or two :func:`gauss_newton` stages); it leaves the problem
         in the state its marginals are to be taken in (weights, active measurements).
     stats : dict, ``marginals_s`` (s) is added to.
+    on_final : callable ``(x, lo, cut)``, optional, called after each window ``[lo, hi)`` is
+        solved with the nodes ``[lo, cut)`` that become final in it (``cut = n_nodes`` for the
+        last window), before they are marginalised: ``x`` is the window's solution, in which the
+        between factor ``cut - 1 -> cut`` is still evaluated consistently (the next window moves
+        node ``cut`` but not ``cut - 1``). The raw-IMU problem keeps those seams for its fit status.
 
     Returns
     -------
@@ -636,11 +642,15 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
     lo = 0
     windows = 0
     max_nodes = 0
+    # an estimate of the window count, for the progress line: each window moves on by about
+    # window - lag, and the last one reaches to within a node of the end
+    n_est = 1 + max(0, int(np.ceil((t[max(N - 2, 0)] - t[0] - window_s) / max(window_s - lag_s, 1e-9))))
     while lo < N:
         hi = int(np.searchsorted(t, t[lo] + window_s, side="right"))
         hi = min(max(hi, lo + 2), N)
         if hi >= N - 1:
             hi = N
+        progress.report("fixed-lag window", windows + 1, windows + 1 if hi == N else max(n_est, windows + 2))
         max_nodes = max(max_nodes, hi - lo)
         x = optimise(x, lo, hi, prior)
         t_c = time.perf_counter()
@@ -649,12 +659,16 @@ def fixed_lag(problem: Problem, x: Any, t_s: NDArray, window_s: float, lag_s: fl
         windows += 1
         static = M.static
         if hi == N:
+            if on_final is not None:
+                on_final(x, lo, N)
             cov[lo:N] = M.nodes
             if cross is not None:
                 cross[lo:N] = M.cross
             break
         cut = int(np.searchsorted(t, t[lo] + window_s - lag_s, side="right"))
         cut = min(max(cut, lo + 1), hi - 1)
+        if on_final is not None:
+            on_final(x, lo, cut)
         cov[lo:cut] = M.nodes[: cut - lo]
         if cross is not None:
             cross[lo:cut] = M.cross[: cut - lo]

@@ -34,8 +34,10 @@ from typing import Callable
 
 import numpy as np
 
+from .. import progress as prog
 from ..io.atomic import atomic_open
 from ..io.mcap_log import VoyageLog, read_log
+from ..log_checks import _event_line, check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
 from .solution import Solution, finish_summary, make_solution
@@ -219,7 +221,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         state = {"version": CHECKPOINT_VERSION, "fingerprint": fp, "log_path": str(path), "window": 0,
                  "carry": None, "pieces": [], "stats": {k: 0 for k in _STATS}, "windows": [], "done": False,
                  "max_window_nodes": 0, "first_summary": None, "last_summary": None, "noise_src": None,
-                 "cfg": None}
+                 "cfg": None, "n_imu_before": 0, "n_fix_before": 0}
     while not state["done"]:
         w = state["window"]
         carry = state["carry"]
@@ -241,6 +243,16 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
             sub = _window_log(sub, carry["t0_ns"], carry["t_cut_s"], carry["dt_nom_s"], hi_ns)
         hi_s = hi_ns / 1e9
         read_s = time.perf_counter() - t_r
+        # the log check (ins_fg.log_checks) of the window's span; its indices made the log's own
+        raw_t = sub.imu_t_ns
+        raw_fix_t = sub.fixes["t_s"] if sub.fixes is not None else np.zeros(0)
+        warn0 = list(sub.warnings)
+        if raw_t is not None and len(raw_t):
+            sub, checks = check_log(sub, imu=True)
+            sub.warnings = warn0  # the check's lines, with the log's indices, go to the summary below
+        else:
+            checks = {"counts": {}, "events": [], "warnings": []}
+        prog.report("fixed-lag window", w + 1, None)
         if w == 0:
             wcfg, noise_src = raw_imu.fill_imu_defaults(cfg, sub)
             state["cfg"], state["noise_src"] = wcfg, noise_src
@@ -285,11 +297,20 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         sol = make_solution(prob, x, M.nodes, sub, stats, noise_src)
         t_final = float(p.node_t[cut]) if cut < N else np.inf
         rej = [r for r in sol.summary["rejected"] if r["t_s"] < t_final]
+        events = []
+        for e in checks["events"]:
+            ts = e.get("t_s")
+            if (ts is None and w == 0) or (ts is not None and ts < t_final):
+                e = dict(e, index=int(e["index"]) + (state["n_imu_before"] if e["topic"] == "/imu"
+                                                     else state["n_fix_before"]))
+                events.append(e)
+        lines = [_event_line(e) for e in events if e["reason"] != "clock step"]
         meta = {"t0_s": float(p.node_t[0]), "t_end_s": float(p.node_t[cut - 1] if cut < N else p.node_t[-1]),
                 "nodes": int(cut), "rejected": rej, "counts": _final_counts(p, cut, t_final, rej),
                 "fit": sol.summary["fit"], "converged": bool(stats["converged"]), "cost": float(stats["cost"]),
                 "warnings": sol.summary["warnings"],
-                "gaps": [g for g in sol.summary["imu_gaps"] if g["t_s"] < t_final]}
+                "gaps": [g for g in sol.summary["imu_gaps"] if g["t_s"] < t_final],
+                "log_events": events, "log_warnings": lines, "log_counts": dict(checks["counts"])}
         for k in _STATS:
             state["stats"][k] += stats.get(k, 0.0)
         state["max_window_nodes"] = max(state["max_window_nodes"], N)
@@ -312,14 +333,19 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
             tail = {k: (None if v is None else v[cut:]) for k, v in
                     ((k, getattr(sol, k)) for k in _ARRAYS)}
             tail_meta = dict(meta, t0_s=float(p.node_t[cut]), t_end_s=float(p.node_t[-1]), nodes=int(N - cut),
+                             log_events=[], log_warnings=[], log_counts={},
                              rejected=[r for r in sol.summary["rejected"] if r["t_s"] >= t_final],
                              counts=_final_counts(p, N, np.inf, [r for r in sol.summary["rejected"]
                                                                  if r["t_s"] >= t_final]))
             for topic, e in tail_meta["counts"].items():  # the tail's counts: all less the final span's
                 for k2 in e:
                     e[k2] -= meta["counts"].get(topic, {}).get(k2, 0)
+            t_next = int(p.imu_t_ns[p.node_n[cut] - 1])
+            if raw_t is not None:  # the log's samples and fixes before the next window
+                state["n_imu_before"] += int(np.searchsorted(raw_t, t_next, side="right"))
+            state["n_fix_before"] += int(np.sum(raw_fix_t < float(p.node_t[cut]) - 0.5 * p.dt_nom_s))
             state["carry"] = {
-                "t0_ns": int(p.imu_t_ns[p.node_n[cut] - 1]), "t_cut_s": float(p.node_t[cut]), "dt_nom_s": p.dt_nom_s,
+                "t0_ns": t_next, "t_cut_s": float(p.node_t[cut]), "dt_nom_s": p.dt_nom_s,
                 "x": {k: np.array(getattr(mean, k)[0]) for k in ("C", "r", "v", "z", "aux")},
                 "prior": (np.array(mp.A_n), np.array(mp.b), node), "use_aux": bool(p.use_aux),
                 "voyage_t0_ns": int(carry["voyage_t0_ns"]) if carry is not None else int(p.t0_ns),
@@ -401,6 +427,17 @@ def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float) -> 
                       "max_window_nodes": int(state["max_window_nodes"]), "streamed": True,
                       "checkpoint_dir": cfg.checkpoint_dir},
     }
+    # the log check's rejections, once each (the window that made their time final)
+    from ..smoother import add_log_checks
+
+    counts: dict = {}
+    for wm in wins:
+        for k, v in wm.get("log_counts", {}).items():
+            counts[k] = counts.get(k, 0) + int(v)
+    add_log_checks(summary, {"events": [e for wm in wins for e in wm.get("log_events", [])], "counts": counts,
+                             "warnings": [ln for wm in wins for ln in wm.get("log_warnings", [])]})
+    summary["log_checks_note"] = ("log_checks sums the windows' counts; the windows overlap by lag_s, so a fault "
+                                  "in an overlap is counted in each (rejected and measurements count it once)")
     start_ns = read_log(state["log_path"], topics=[], with_imu=False).start_ns
     sol = Solution(**arrs, summary=summary, start_ns=start_ns)
     finish_summary(sol.summary, wall0)
