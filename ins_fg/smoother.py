@@ -94,7 +94,7 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
             kind = _pick_problem(head, cfg)[1]
             del head
             if kind == "raw_imu":
-                sol = streaming.smooth_raw_imu_stream(log, cfg, wall0)
+                sol = streaming.smooth_raw_imu_stream(log, cfg, wall0, add_checks=add_log_checks)
                 ensure_status(sol.summary)
                 return sol
         if cfg.checkpoint_dir is not None:

@@ -113,7 +113,7 @@ def _rank(name: str) -> int | None:
         return 1
     if name in ("ins_fg.smoothing.solver", "ins_fg.smoothing.aiding", "ins_fg.smoothing.solution"):
         return 2
-    if name in ("ins_fg.smoothing.dispatch", "ins_fg.smoothing.dead_reckoning"):
+    if name in ("ins_fg.smoothing.dispatch", "ins_fg.smoothing.dead_reckoning", "ins_fg.smoothing.streaming"):
         return 4  # picks or drives a problem: above them all
     if name == "ins_fg.smoothing.esg":
         return 3.5  # the ESG problem extends the INS-output one (through its public names)

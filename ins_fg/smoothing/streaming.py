@@ -37,7 +37,7 @@ import numpy as np
 from .. import progress as prog
 from ..io.atomic import atomic_open
 from ..io.mcap_log import VoyageLog, read_log
-from ..log_checks import _event_line, check_log
+from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
 from .solution import Solution, finish_summary, make_solution
@@ -100,6 +100,15 @@ def _first_node_ns(sub: VoyageLog, cfg: SmootherConfig) -> int | None:
     if t is None or len(t) < 2:
         return None
     return int(t[0] - np.median(np.diff(t[:1000])))
+
+
+def _check_line(e: dict) -> str:
+    """One warning line of a log-check event (with the log's own sample or fix index)."""
+    if e["topic"] == "/imu":
+        what = f"sample {e['index']}" if e.get("n", 1) == 1 else f"{e['n']} samples from {e['index']}"
+        return f"/imu: {what} at t = {e['t_s']:.6f} s dropped: {e['reason']}"
+    at = f" at t = {e['t_s']:.3f} s" if e.get("t_s") is not None else ""
+    return f"/fix: fix {e['index']}{at} rejected: {e['reason']}"
 
 
 def _hand_back_aids(p: raw_imu.Prepared, cut: int) -> None:
@@ -189,7 +198,8 @@ def _load_state(cdir: Path, fp: str, path) -> dict | None:
 
 
 def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
-                          on_window: Callable[[int, dict], None] | None = None) -> Solution:
+                          on_window: Callable[[int, dict], None] | None = None,
+                          add_checks: Callable[[dict, dict], None] | None = None) -> Solution:
     """Fixed-lag smoothing of a strapdown log, read window by window (see the module docstring).
 
     Parameters
@@ -200,6 +210,9 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
     wall0 : float, ``time.perf_counter()`` at the start of the run.
     on_window : callable ``(window index, info)``, optional, called after each window is stored
         (a progress hook; ``info`` has ``t_s``, the end of the final span, and ``rss_mb``).
+    add_checks : callable ``(summary, checks)``, optional, puts the log check's rejections into
+        the summary (:func:`ins_fg.smoother.add_log_checks`); each window's span is checked by
+        :func:`ins_fg.log_checks.check_log`, and each rejection is reported once.
 
     Returns
     -------
@@ -304,7 +317,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
                 e = dict(e, index=int(e["index"]) + (state["n_imu_before"] if e["topic"] == "/imu"
                                                      else state["n_fix_before"]))
                 events.append(e)
-        lines = [_event_line(e) for e in events if e["reason"] != "clock step"]
+        lines = [_check_line(e) for e in events if e["reason"] != "clock step"]
         meta = {"t0_s": float(p.node_t[0]), "t_end_s": float(p.node_t[cut - 1] if cut < N else p.node_t[-1]),
                 "nodes": int(cut), "rejected": rej, "counts": _final_counts(p, cut, t_final, rej),
                 "fit": sol.summary["fit"], "converged": bool(stats["converged"]), "cost": float(stats["cost"]),
@@ -356,7 +369,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         if on_window is not None:
             on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N})
         del sub, p, prob, x, M, sol
-    return _assemble(state, store, cfg, wall0)
+    return _assemble(state, store, cfg, wall0, add_checks)
 
 
 def _rss_mb() -> float | None:
@@ -371,7 +384,7 @@ def _rss_mb() -> float | None:
     return None
 
 
-def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float) -> Solution:
+def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add_checks=None) -> Solution:
     """The Solution from the windows' final nodes and bookkeeping."""
     pieces = store.load(state["pieces"])
     arrs = {}
@@ -428,16 +441,16 @@ def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float) -> 
                       "checkpoint_dir": cfg.checkpoint_dir},
     }
     # the log check's rejections, once each (the window that made their time final)
-    from ..smoother import add_log_checks
-
     counts: dict = {}
     for wm in wins:
         for k, v in wm.get("log_counts", {}).items():
             counts[k] = counts.get(k, 0) + int(v)
-    add_log_checks(summary, {"events": [e for wm in wins for e in wm.get("log_events", [])], "counts": counts,
-                             "warnings": [ln for wm in wins for ln in wm.get("log_warnings", [])]})
-    summary["log_checks_note"] = ("log_checks sums the windows' counts; the windows overlap by lag_s, so a fault "
-                                  "in an overlap is counted in each (rejected and measurements count it once)")
+    if add_checks is not None:
+        add_checks(summary, {"events": [e for wm in wins for e in wm.get("log_events", [])], "counts": counts,
+                               "warnings": [ln for wm in wins for ln in wm.get("log_warnings", [])]})
+        summary["log_checks_note"] = ("log_checks sums the windows' counts; the windows overlap by lag_s, so a "
+                                      "fault in an overlap is counted in each (rejected and measurements count "
+                                      "it once)")
     start_ns = read_log(state["log_path"], topics=[], with_imu=False).start_ns
     sol = Solution(**arrs, summary=summary, start_ns=start_ns)
     finish_summary(sol.summary, wall0)
