@@ -1270,7 +1270,7 @@ def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | N
         raise ValueError(f"iter_imu: span_s must be > 0, got {span_s}")
     base = log_start_ns(path)
     if t1_s is None:
-        end = _log_end_ns(path)
+        end = log_end_ns(path)
         t1_s = (end - (base or 0)) / 1e9 + 1e-9 if end is not None else None
     lo = t0_s
     while t1_s is None or lo < t1_s:
@@ -1283,7 +1283,7 @@ def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | N
         lo = hi
 
 
-def _log_end_ns(path: str | Path) -> int | None:
+def log_end_ns(path: str | Path) -> int | None:
     """The last message log time of a log with a summary (its statistics), else None."""
     from mcap.reader import SeekingReader
 

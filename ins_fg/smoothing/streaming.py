@@ -36,7 +36,7 @@ import numpy as np
 
 from .. import progress as prog
 from ..io.atomic import atomic_open
-from ..io.mcap_log import VoyageLog, read_log
+from ..io.mcap_log import VoyageLog, log_end_ns, read_log
 from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
@@ -230,6 +230,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         state = _load_state(cdir, fp, path)
     store = _Store(cdir)
     W, lag = cfg.window_s, cfg.lag_s
+    end_ns = log_end_ns(path)  # for the progress line's estimate of the window count
     if state is None:
         state = {"version": CHECKPOINT_VERSION, "fingerprint": fp, "log_path": str(path), "window": 0,
                  "carry": None, "pieces": [], "stats": {k: 0 for k in _STATS}, "windows": [], "done": False,
@@ -265,7 +266,12 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
             sub.warnings = warn0  # the check's lines, with the log's indices, go to the summary below
         else:
             checks = {"counts": {}, "events": [], "warnings": []}
-        prog.report("fixed-lag window", w + 1, None)
+        n_est = None
+        if end_ns is not None:
+            span = (end_ns - sub.start_ns) / 1e9 - (carry["t0_ns"] / 1e9 if carry is not None else 0.0)
+            n_est = w + 1 + max(int(np.ceil((span - W) / (W - lag) - 1e-9)), 0)
+        prog.report("fixed-lag window", w + 1, n_est)
+        prog.report("preintegrate")
         if w == 0:
             wcfg, noise_src = raw_imu.fill_imu_defaults(cfg, sub)
             state["cfg"], state["noise_src"] = wcfg, noise_src
@@ -288,7 +294,9 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         N = len(p.node_t)
         last = float(p.imu_t_ns[-1]) / 1e9 < hi_s - 2.0 * p.dt_nom_s  # the record ends inside the window
         cut = N
-        if not last:
+        if last:
+            prog.report("fixed-lag window", w + 1, w + 1)
+        else:
             cut = int(np.searchsorted(p.node_t, p.node_t[0] + W - lag, side="right"))
             cut = min(max(cut, 1), N - 1)
             _hand_back_aids(p, cut)
