@@ -18,7 +18,7 @@ import time
 
 from .io.mcap_log import VoyageLog
 from .log_checks import check_log
-from .smoothing import raw_imu
+from .smoothing import raw_imu, streaming
 from .smoothing.config import SmootherConfig, SmootherError
 from .smoothing.raw_imu import (ARW_FLOOR_DEG_RTH, VRW_FLOOR_UG_RTHZ, fill_imu_defaults, forward_filter, prepare,
                                 start_state)
@@ -28,6 +28,8 @@ __all__ = ["ARW_FLOOR_DEG_RTH", "INPUT_TOPICS", "VRW_FLOOR_UG_RTHZ", "Solution",
            "add_log_checks", "ensure_status", "fill_imu_defaults", "forward_filter", "prepare", "smooth",
            "start_state"]
 
+STREAM_PEEK_S = 600.0
+"""A fixed-lag smooth of a log path reads its first this many seconds to pick the problem."""
 INPUT_TOPICS = ("/imu", "/imu/table", "/ins/nav", "/fix", "/log", "/heading", "/depth", "/ins/reset", "/ins/esg")
 """What the smoother reads from a voyage log (the truth is not decoded)."""
 
@@ -82,12 +84,25 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
     from . import progress as prog
 
     wall0 = time.perf_counter()
+    cfg = config or SmootherConfig()
     with prog.reporting(progress):
         prog.report("read")
+        if not isinstance(log, VoyageLog) and streaming.wants_stream(cfg):
+            # fixed lag: a raw-IMU log is read window by window (each window checked by
+            # check_log); its first span says which problem it is
+            head = read_log(log, topics=list(INPUT_TOPICS), time_range_s=(-1e9, STREAM_PEEK_S))
+            kind = _pick_problem(head, cfg)[1]
+            del head
+            if kind == "raw_imu":
+                sol = streaming.smooth_raw_imu_stream(log, cfg, wall0, add_checks=add_log_checks)
+                ensure_status(sol.summary)
+                return sol
+        if cfg.checkpoint_dir is not None:
+            raise SmootherError("smoother.checkpoint_dir (--checkpoint) applies to a streamed fixed-lag smooth of a "
+                                "raw-IMU log given by its path")
         if not isinstance(log, VoyageLog):
             log = read_log(log, topics=list(INPUT_TOPICS))
         t_read = time.perf_counter() - wall0
-        cfg = config or SmootherConfig()
         run, kind = _pick_problem(log, cfg)
         prog.report("check")
         log, checks = check_log(log, imu=kind == "raw_imu")

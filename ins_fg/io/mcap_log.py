@@ -122,6 +122,34 @@ def decode_imu_block(data: bytes) -> tuple[NDArray, NDArray, NDArray]:
     return t0 + off.astype(np.int64), dth * qt, dv * qv
 
 
+def _encode_counts(x: NDArray, q: float, residual: NDArray) -> NDArray:
+    """Counts of ``x / q`` rounded to the nearest, the remainder carried in ``residual`` (in
+    place), one sample after the other (numba)."""
+    return _encode_kernel()(x, q, residual)
+
+
+_KERNEL: list = []
+
+
+def _encode_kernel():
+    if not _KERNEL:
+        import numba
+
+        @numba.njit(cache=True)
+        def kernel(x, q, residual):  # pragma: no cover - compiled
+            out = np.empty(x.shape)
+            for i in range(x.shape[0]):
+                for j in range(3):
+                    c = residual[j] + x[i, j] / q
+                    k = np.floor(c + 0.5)
+                    residual[j] = c - k
+                    out[i, j] = k
+            return out
+
+        _KERNEL.append(kernel)
+    return _KERNEL[0]
+
+
 class CountEncoder:
     """Turns float increments into integer counts, carrying the remainder between samples."""
 
@@ -130,11 +158,11 @@ class CountEncoder:
         self.residual = np.zeros(3)
 
     def encode(self, x: NDArray) -> NDArray:
-        """Counts (n, 3) int32 for increments (n, 3); raises if a count overflows int32."""
-        c = self.residual + np.cumsum(x / self.q, axis=0)
-        total = np.floor(c + 0.5)
-        counts = np.diff(np.vstack([np.zeros((1, 3)), total]), axis=0)
-        self.residual = c[-1] - total[-1]
+        """Counts (n, 3) int32 for increments (n, 3); raises if a count overflows int32.
+
+        Sample by sample (:func:`_encode_counts`), so that the counts do not depend on how a
+        record is cut into calls: a voyage simulated in blocks of any length is the same."""
+        counts = _encode_counts(np.ascontiguousarray(x, float), float(self.q), self.residual)
         if np.abs(counts).max(initial=0) >= 2**31 - 1:
             raise ValueError("IMU increment overflows the log encoding (rate too high for the sample interval)")
         return counts.astype(np.int32)
@@ -487,9 +515,12 @@ class _ImuSink:
 class _Collector:
     """Gathers the messages of the channels asked for: JSON as raw bytes, /imu into arrays."""
 
-    def __init__(self, path: Path, topics, with_imu: bool) -> None:
+    def __init__(self, path: Path, topics, with_imu: bool, time_range: tuple[int, int] | None = None) -> None:
         self.path = path
         self.topics = None if topics is None else set(topics)
+        # (lo, hi) MCAP log times (Unix ns) of the messages read: JSON in [lo, hi], /imu blocks
+        # in [lo - IMU_RANGE_MARGIN_NS, hi] (a block's log time is its first sample's)
+        self.time_range = time_range
         self.with_imu = with_imu
         self.schemas: dict[int, tuple[str, str]] = {}   # id -> (name, encoding)
         self.channels: dict[int, tuple[str, str, int]] = {}  # id -> (topic, message encoding, schema id)
@@ -538,6 +569,13 @@ class _Collector:
         return any(self.kind.get(c, "unknown") is not None for c in cids)
 
     # ------------------------------------------------------------------ messages
+    def in_range(self, kind: str, lt):
+        """Whether log time(s) ``lt`` of a message of ``kind`` fall in :attr:`time_range`."""
+        lo, hi = self.time_range
+        if kind == "imu":
+            lo -= IMU_RANGE_MARGIN_NS
+        return (lt >= lo) & (lt <= hi)
+
     def message(self, cid: int, log_time: int, buf, a: int, b: int) -> None:
         if self.earliest is None or log_time < self.earliest:
             self.earliest = log_time
@@ -558,6 +596,9 @@ class _Collector:
         if kind is None:
             return
         topic = self.channels[cid][0]
+        if self.time_range is not None and not self.in_range(kind, log_time):
+            self.count[topic] = self.count.get(topic, 0) + 1
+            return
         k = self.count.get(topic, 0) + 1
         self.count[topic] = k
         if kind == "json":
@@ -606,9 +647,11 @@ class _Collector:
             done.append((i0, ns, np.array(lt, np.int64)))
 
     def _imu_sink(self, topic: str) -> None:
-        """Make the IMU sink on the first block; refuse blocks on a second topic."""
+        """Make the IMU sink on the first block; refuse blocks on a second topic. A time range
+        reads a part of the record: the whole file's counts are no guide, the arrays grow."""
         if self.imu is None:
-            self.imu, self.imu_topic = _ImuSink(self.imu_blocks_hint, self.imu_samples_hint), topic
+            hints = (0, 0) if self.time_range is not None else (self.imu_blocks_hint, self.imu_samples_hint)
+            self.imu, self.imu_topic = _ImuSink(*hints), topic
         elif topic != self.imu_topic:
             raise LogError(f"{self.path}: IMU blocks on two topics ({self.imu_topic} and {topic}); "
                            f"read one of them with topics=[...]")
@@ -619,6 +662,13 @@ class _Collector:
         if kind is None or not len(starts):
             return
         topic = self.channels[cid][0]
+        if self.time_range is not None:
+            keep = self.in_range(kind, log_times)
+            if not keep.all():
+                self.count[topic] = self.count.get(topic, 0) + int((~keep).sum())
+                log_times, starts, ends = log_times[keep], starts[keep], ends[keep]
+                if not len(starts):
+                    return
         k0 = self.count.get(topic, 0)
         m = len(starts)
         lts = log_times.tolist()
@@ -870,6 +920,9 @@ def _read_indexed(f, size: int, col: _Collector) -> bool:
         ids = ci.message_index_offsets.keys()
         if ids and not col.wanted(ids):
             continue
+        if col.time_range is not None and (ci.message_end_time < col.time_range[0] - IMU_RANGE_MARGIN_NS
+                                           or ci.message_start_time > col.time_range[1]):
+            continue  # no message of the range can be in it
         where = (f"at byte {ci.chunk_start_offset} (log times {ci.message_start_time} to "
                  f"{ci.message_end_time} ns)")
         f.seek(ci.chunk_start_offset)
@@ -1143,8 +1196,14 @@ def _fixes(path: Path, topic: str, recs: list[dict], t_abs: NDArray, start: int,
             "kind": np.array([r.get("frame_id", "") for r in recs])}
 
 
+IMU_RANGE_MARGIN_NS = 600_000_000_000
+"""With ``time_range_s``, /imu blocks whose first sample lies up to this long before the range are
+decoded too (and their samples before the range dropped): a block longer than this (the writer's
+are 1 s) would lose the samples at the range's start."""
+
+
 def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool = True, *,
-             start_ns: int | None = None) -> VoyageLog:
+             start_ns: int | None = None, time_range_s: tuple[float, float] | None = None) -> VoyageLog:
     """Read a voyage log, decoding only the topics asked for.
 
     With a summary (any complete MCAP file), the reader seeks by the chunk index and decompresses
@@ -1176,6 +1235,12 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         The voyage start, Unix ns, for a file whose metadata has none (e.g. a solution file
         written before :class:`LogWriter` recorded ``ins_fg.start``, read next to its voyage
         log). If the metadata has one that differs, :class:`LogError`.
+    time_range_s : (lo, hi), optional
+        Read only this span of the voyage (s since the start): JSON messages whose log time lies
+        in ``[lo, hi]`` and /imu samples whose time lies in ``(lo, hi]``, decompressing only the
+        chunks that can hold them (by the chunk index; a file without one is read front to back).
+        The start must be known from the metadata or ``start_ns`` (:class:`LogError` otherwise).
+        This is how the fixed-lag smoother reads a month-long log window by window.
 
     Returns
     -------
@@ -1190,7 +1255,14 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
     p = Path(path)
     if not p.is_file():
         raise LogError(f"{p}: no such file")
-    col = _Collector(p, topics, with_imu)
+    rng_ns = None
+    if time_range_s is not None:
+        base = start_ns if start_ns is not None else log_start_ns(p)
+        if base is None:
+            raise LogError(f"{p}: time_range_s needs the voyage start, and the log's metadata has none "
+                           f"(give start_ns)")
+        rng_ns = (base + int(round(time_range_s[0] * 1e9)), base + int(round(time_range_s[1] * 1e9)))
+    col = _Collector(p, topics, with_imu, rng_ns)
     with open(p, "rb") as f:
         head = f.read(8)
         if head != _MAGIC:
@@ -1198,7 +1270,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         size = p.stat().st_size
         if not _read_indexed(f, size, col):
             note = col.summary_note
-            col = _Collector(p, topics, with_imu)
+            col = _Collector(p, topics, with_imu, rng_ns)
             _read_stream(f, size, col)
             if note:
                 col.warnings.append(f"{p}: {note}; the file was read front to back instead")
@@ -1245,8 +1317,58 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
                            lambda i: f"block {i + 1} on {col.imu_topic} (log time {blk[i, 0]} ns): t0_ns {blk[i, 1]} + "
                                      f"t_off_ns[0] {blk[i, 2]} puts its first sample at {start + blk[i, 1] + blk[i, 2]} ns "
                                      f"(start {start} ns + those)", source)
-        imu = (t, th, dv)
+        if rng_ns is not None:  # the samples of blocks that begin before the range
+            keep = (t > rng_ns[0] - start) & (t <= rng_ns[1] - start)
+            if not keep.all():
+                t, th, dv = t[keep], th[keep], dv[keep]
+        imu = (t, th, dv) if len(t) else (None, None, None)
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
+
+
+def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | None = None,
+             topic: str = "/imu") -> Iterator[tuple[NDArray, NDArray, NDArray]]:
+    """The ``/imu`` samples of a log in spans of ``span_s`` seconds, ``(t_ns, dtheta_rad,
+    dv_mps)`` per span (times since the voyage start), each read by :func:`read_log` with
+    ``time_range_s`` (only the chunks of the span are decompressed), so a month-long record is
+    never held whole. Spans cover ``(t0_s, t0_s + span_s]``, ... up to ``t1_s`` (default: the last
+    message of the log, from its summary; without one, until a span holds no sample); an empty
+    span yields nothing."""
+    if not span_s > 0:
+        raise ValueError(f"iter_imu: span_s must be > 0, got {span_s}")
+    base = log_start_ns(path)
+    if t1_s is None:
+        end = log_end_ns(path)
+        t1_s = (end - (base or 0)) / 1e9 + 1e-9 if end is not None else None
+    lo = t0_s
+    while t1_s is None or lo < t1_s:
+        hi = lo + span_s if t1_s is None else min(lo + span_s, t1_s)
+        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base)
+        if part.imu_t_ns is not None:
+            yield part.imu_t_ns, part.imu_dtheta_rad, part.imu_dv_mps
+        elif t1_s is None and lo > t0_s:
+            return  # no summary to say where the record ends: the first empty span ends it
+        lo = hi
+
+
+def log_end_ns(path: str | Path) -> int | None:
+    """The last message log time of a log with a summary (its statistics), else None."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(path, "rb") as f:
+            summ = SeekingReader(f).get_summary()
+    except Exception:  # no usable summary: the caller reads on until the record ends
+        return None
+    if summ is None or summ.statistics is None:
+        return None
+    return int(summ.statistics.message_end_time)
+
+
+def log_start_ns(path: str | Path) -> int | None:
+    """The voyage start (Unix ns) a log's metadata states, or None (no chunk is decompressed when
+    the file has its summary)."""
+    lg = read_log(path, topics=[], with_imu=False)
+    return lg.start_ns if lg.start_source in START_METADATA else None
 
 
 NAV_BATCH = 65536
