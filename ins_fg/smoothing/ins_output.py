@@ -693,11 +693,17 @@ class InsOutputProblem:
             self.rejected.append({"topic": "/heading", "t_s": float(ht[~good][0]),
                                   "reason": f"{int((~good).sum())} records with a non-finite heading or sigma"})
         ht, hd, hs = ht[good], hd[good], hs[good]
+        t = nav["t"]
+        keep = heading_at_output(t, ht)
+        if keep is not None:
+            self.warnings.append(f"/heading: {len(ht)} samples, /ins/nav every {np.median(np.diff(t)):.3g} s: only the "
+                                 f"{int(keep.sum())} samples at INS output times are used (the INS heading between "
+                                 f"its records is not known: the ship yaws)")
+            ht, hd, hs = ht[keep], hd[keep], hs[keep]
         node, ok = self._aid_nodes(ht)
         node, ht, hd, hs = node[ok], ht[ok], hd[ok], hs[ok]
         if not len(node):
             return None
-        t = nav["t"]
         # INS heading at each sample: unwrap, interpolate
         yaw = np.unwrap(nav["rpy"][:, 2])
         yi = np.interp(ht, t, yaw)
@@ -849,6 +855,39 @@ class InsOutputProblem:
                 P = IKH @ P @ IKH.T + K @ K.T
                 P = 0.5 * (P + P.T)
         return ok
+
+
+HEADING_AT_OUTPUT_S = 0.05
+"""How close (s) a heading sample must be to an ``/ins/nav`` record to be compared with it, when
+the INS output is sparser than the heading samples (:func:`heading_at_output`)."""
+
+
+def heading_at_output(t_nav_s: NDArray, t_head_s: NDArray) -> NDArray | None:
+    """Which heading samples to compare with the INS heading, when its output is sparser.
+
+    A ship yaws in a seaway by a degree or so over seconds, so the INS heading interpolated
+    between ``/ins/nav`` records tens of seconds apart is wrong by far more than a heading
+    sensor's sigma. When the INS output interval is over 1.5 times the heading samples', only the
+    samples within :data:`HEADING_AT_OUTPUT_S` of an output record are kept.
+
+    Parameters
+    ----------
+    t_nav_s, t_head_s : (n,), (m,) float, increasing, s
+
+    Returns
+    -------
+    (m,) bool or None
+        The samples to keep, or None when all are kept (the output is as dense as the
+        samples, or no sample falls on an output time).
+    """
+    if len(t_nav_s) < 2 or len(t_head_s) < 2:
+        return None
+    if np.median(np.diff(t_nav_s)) <= 1.5 * np.median(np.diff(t_head_s)):
+        return None
+    j = np.clip(np.searchsorted(t_nav_s, t_head_s), 1, len(t_nav_s) - 1)
+    near = np.minimum(np.abs(t_head_s - t_nav_s[j - 1]), np.abs(t_nav_s[j] - t_head_s))
+    keep = near <= HEADING_AT_OUTPUT_S
+    return keep if keep.any() else None
 
 
 def window_mean(t: NDArray, y: NDArray, at: NDArray, width_s: float) -> NDArray:
