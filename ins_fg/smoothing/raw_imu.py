@@ -1280,6 +1280,25 @@ class RawImuProblem:
 
 
 # ----------------------------------------------------------------------------- running it
+def solve_stages(prob: RawImuProblem, x: State, fix_gate: NDArray, cfg: SmootherConfig, stats: dict) -> State:
+    """The two optimisation stages of a batch smooth (and of each streamed window).
+
+    Stage 1 is least squares on the fixes that pass the forward filter's test; stage 2 takes
+    every valid fix under the robust kernel (without one, the test's verdict stands). Each stops
+    on the step's promised decrease (:data:`STAGE1_PROMISE`, :data:`FINAL_PROMISE`). Sets
+    ``prob.fix_active`` and ``stats["fix_active"]`` to the fixes of the last stage.
+    """
+    prob.fix_active = fix_gate
+    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats,
+                            promise_tol=STAGE1_PROMISE if cfg.robust != "none" else FINAL_PROMISE)
+    if cfg.robust != "none":
+        prob.fix_active = np.ones(len(prob.p.fixes["node"]), bool)
+        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats,
+                                promise_tol=FINAL_PROMISE)
+    stats["fix_active"] = prob.fix_active
+    return x
+
+
 def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: float, read_s: float = 0.0) -> Solution:
     """Smooth a strapdown log's raw increments (``cfg.method``: ``"batch"`` or ``"fixed-lag"``).
 
@@ -1307,17 +1326,8 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     stats["initial_guess_s"] = time.perf_counter() - t_b
     if cfg.method == "fixed-lag":
         return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
-    # stage 1: least squares on the fixes that pass the forward filter's test
     progress.report("solve")
-    prob.fix_active = fix_gate
-    x = solver.gauss_newton(prob, x, robust=False, max_iterations=cfg.max_iterations, stats=stats,
-                            promise_tol=STAGE1_PROMISE if cfg.robust != "none" else FINAL_PROMISE)
-    # stage 2: every valid fix under the robust kernel (without one, the test's verdict stands)
-    if cfg.robust != "none":
-        prob.fix_active = np.ones(len(p.fixes["node"]), bool)
-        x = solver.gauss_newton(prob, x, robust=True, max_iterations=cfg.max_iterations, stats=stats,
-                                promise_tol=FINAL_PROMISE)
-    stats["fix_active"] = prob.fix_active
+    x = solve_stages(prob, x, fix_gate, cfg, stats)
     t_c = time.perf_counter()
     progress.report("marginals")
     cov = solver.marginals(prob, x).nodes

@@ -305,13 +305,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         x, fix_gate, st0 = raw_imu.start_state(p, wcfg, prob.L)
         stats["preintegrate_s"] = t_b - t_a
         stats["initial_guess_s"] = time.perf_counter() - t_b
-        fix_all = np.ones(len(p.fixes["node"]), bool) if wcfg.robust != "none" else fix_gate.copy()
-        prob.fix_active = fix_gate
-        x = solver.gauss_newton(prob, x, max_iterations=wcfg.max_iterations, stats=stats)
-        prob.fix_active = fix_all
-        if wcfg.robust != "none":
-            x = solver.gauss_newton(prob, x, robust=True, max_iterations=wcfg.max_iterations, stats=stats)
-        stats["fix_active"] = fix_all
+        x = raw_imu.solve_stages(prob, x, fix_gate, wcfg, stats)
         t_c = time.perf_counter()
         M = solver.marginals(prob, x)
         stats["marginals_s"] = time.perf_counter() - t_c
