@@ -1107,17 +1107,9 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
     has; returns them all, (n,) s (``offset``: the topic's messages before ``recs``, for the
     message numbers in errors)."""
     rel_s = (lt - start) / 1e9
-    vals = [r.get("t_s") for r in recs]
-    kinds = set(map(type, vals))
-    ts = np.array(vals, float) if kinds <= {float, int, type(None)} else None
-    if ts is None or not np.isfinite(ts).all():
-        for i, v in enumerate(vals):
-            if v is not None and not (type(v) in (int, float) and np.isfinite(v)):
-                raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lt[i]} ns: t_s = {v!r} "
-                               f"is not a finite number")
-    if type(None) in kinds:
-        for i in np.nonzero(np.isnan(ts))[0].tolist():
-            recs[i]["t_s"] = ts[i] = rel_s[i]
+    ts = _finite_t_s(path, topic, recs, lt, offset)
+    for i in np.nonzero(np.isnan(ts))[0].tolist():  # records without a t_s
+        recs[i]["t_s"] = ts[i] = rel_s[i]
     _check_t_s(path, topic, ts, lt, start, source, offset)
     return ts
 
