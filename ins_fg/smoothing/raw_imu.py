@@ -1201,15 +1201,7 @@ class RawImuProblem:
     def local(self, x: State, k: int, x_lin: State) -> tuple[NDArray, None]:
         """``x (-) x_lin`` at node ``k``: rotation (body axes, rad), position, velocity, bias and
         auxiliary states (natural units)."""
-        L = self.L
-        d = np.zeros(L.D)
-        d[0:3] = log_so3(x_lin.C[k].T @ x.C[k])
-        d[3:6] = x.r[k] - x_lin.r[k]
-        d[6:9] = x.v[k] - x_lin.v[k]
-        d[L.za.start:L.zg.stop] = x.z[k] - x_lin.z[k]
-        if L.aux.stop > L.aux.start:
-            d[L.aux] = x.aux[k] - x_lin.aux[k]
-        return d, None
+        return node_local(self.L, x, k, x_lin, k), None
 
     # for the Solution and for factors.custom
     def body_attitude(self, x: State, k: NDArray) -> NDArray:
