@@ -1322,7 +1322,7 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     x = solve_stages(prob, x, fix_gate, cfg, stats)
     t_c = time.perf_counter()
     progress.report("marginals")
-    cov = solver.marginals(prob, x).nodes
+    cov = solver.marginals(prob, x, stats=stats).nodes
     prob.forget()
     stats["marginals_s"] = time.perf_counter() - t_c
     sol = make_solution(prob, x, cov, log, stats, noise_src)

@@ -385,6 +385,7 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
         "final_error": fit["final_error"], "converged": bool(stats.get("converged", False)), "fit": fit["fit"],
         "time_split_s": {k: float(stats.get(k, 0.0)) for k in ("read_s", "preintegrate_s", "initial_guess_s", "build_s",
                                                               "graph_s", "solve_s", "line_search_s", "marginals_s")},
+        "solver": {k: int(stats.get(k, 0)) for k in ("qr_solves", "qr_marginals", "refinements")},
         "imu_noise_from": noise_src,
         "initial_state_from": p.x0["source"],
         "measurements": meas, "rejected": rejected,

@@ -58,11 +58,12 @@ STALL_PROMISE = 1e-3
 than this fraction of the cost."""
 STEP_TOL = 0.02
 """Converged when the largest step is below this many state scales."""
-REFINE_STEPS = 1
-"""Iterative-refinement steps of the block-Cholesky solve of a chain (:func:`solve_chain`)."""
+REFINE_STEPS = 3
+"""At most this many iterative-refinement steps of the block-Cholesky solve of a chain
+(:func:`solve_chain`): it stops at the first whose correction passes :data:`CHOLESKY_ERROR_TOL`."""
 CHOLESKY_ERROR_TOL = 1e-6
-"""The block-Cholesky step is used when its last refinement ``c`` was worth at most this much of
-the cost, ``|A c|^2 / 2`` (the error left then moves no state by more than ``sqrt(2e-6)``, 0.14 %,
+"""The block-Cholesky step is used when a refinement ``c`` was worth at most this much of the
+cost, ``|A c|^2 / 2`` (the error left then moves no state by more than ``sqrt(2e-6)``, 0.14 %,
 of its sigma); else GTSAM's QR solves that iteration."""
 
 
@@ -445,14 +446,17 @@ def _cholesky(S, L):
 
 @numba.njit(cache=True)
 def _forward(L, B):
-    """``L^-1 B`` for lower-triangular ``L`` and a (D, m) ``B`` (in place)."""
+    """``L^-1 B`` for lower-triangular ``L`` and a (D, m) ``B`` (in place, row by row)."""
     D, m = B.shape
-    for c in range(m):
-        for i in range(D):
-            s = B[i, c]
-            for p in range(i):
-                s -= L[i, p] * B[p, c]
-            B[i, c] = s / L[i, i]
+    for i in range(D):
+        for p in range(i):
+            lip = L[i, p]
+            if lip != 0.0:
+                for c in range(m):
+                    B[i, c] -= lip * B[p, c]
+        lii = L[i, i]
+        for c in range(m):
+            B[i, c] /= lii
 
 
 @numba.njit(cache=True)
@@ -460,19 +464,21 @@ def _factor_chain(Hd, Ho, L, MT):
     """Block Cholesky of the block-tridiagonal information: ``L[k]`` the node blocks,
     ``MT[k] = L[k]^-1 Ho[k]`` (so that the block below the diagonal is ``MT[k]^T``); ``L`` and
     ``MT`` may be ``Hd`` and ``Ho`` themselves (in place). Returns the first node whose block is
-    not positive definite, or -1."""
+    not positive definite, or -1. (The loops run along rows, contiguous in memory.)"""
     n, D, _ = Hd.shape
     S = np.empty((D, D))
     for k in range(n):
         S[:, :] = Hd[k]
         if k > 0:
             M = MT[k - 1]
+            for p in range(D):  # S -= M^T M, lower triangle
+                for i in range(D):
+                    mpi = M[p, i]
+                    if mpi != 0.0:
+                        for j in range(i + 1):
+                            S[i, j] -= mpi * M[p, j]
             for i in range(D):
-                for j in range(i + 1):
-                    s = 0.0
-                    for p in range(D):
-                        s += M[p, i] * M[p, j]
-                    S[i, j] -= s
+                for j in range(i):
                     S[j, i] = S[i, j]
         if not _cholesky(S, L[k]):
             return k
@@ -483,29 +489,64 @@ def _factor_chain(Hd, Ho, L, MT):
 
 
 @numba.njit(cache=True)
-def _solve_factored(L, MT, v):
-    """The chain's Gauss-Newton step ``-H^-1 v`` from :func:`_factor_chain` (scaled coordinates)."""
+def _forward_chain(L, MT, v, y):
+    """``y = -L^-1 v`` of :func:`_factor_chain`'s block-bidiagonal ``L`` (rows ``L[k]`` on the
+    diagonal, ``MT[k - 1]^T`` below it)."""
     n, D, _ = L.shape
-    y = np.empty((n, D))
+    w = np.empty(D)
     for k in range(n):
         for i in range(D):
-            s = -v[k, i]
-            if k > 0:
-                for p in range(D):
-                    s -= MT[k - 1, p, i] * y[k - 1, p]
+            w[i] = -v[k, i]
+        if k > 0:
+            for p in range(D):
+                yp = y[k - 1, p]
+                if yp != 0.0:
+                    for i in range(D):
+                        w[i] -= MT[k - 1, p, i] * yp
+        for i in range(D):
+            s = w[i]
             for p in range(i):
                 s -= L[k, i, p] * y[k, p]
             y[k, i] = s / L[k, i, i]
-    x = np.empty((n, D))
+
+
+@numba.njit(cache=True)
+def _back_chain(T, S, d, x, transposed):
+    """Back-substitution of a block upper-bidiagonal system, ``U_k x_k + S_k x_{k+1} = d_k`` from
+    the last node back, into ``x``: ``U_k`` is ``T[k]`` (upper triangular) or, with
+    ``transposed``, ``T[k]^T`` (``T[k]`` lower triangular, as :func:`_factor_chain` leaves it);
+    ``S`` holds ``n - 1`` blocks or more (the last node's is not read)."""
+    n, D = d.shape
+    w = np.empty(D)
     for k in range(n - 1, -1, -1):
-        for i in range(D - 1, -1, -1):
-            s = y[k, i]
+        for i in range(D):
+            s = d[k, i]
             if k < n - 1:
                 for p in range(D):
-                    s -= MT[k, i, p] * x[k + 1, p]
-            for p in range(i + 1, D):
-                s -= L[k, p, i] * x[k, p]
-            x[k, i] = s / L[k, i, i]
+                    s -= S[k, i, p] * x[k + 1, p]
+            w[i] = s
+        if transposed:  # column-oriented: row i of T[k] is column i of U_k
+            for i in range(D - 1, -1, -1):
+                xi = w[i] / T[k, i, i]
+                x[k, i] = xi
+                for p in range(i):
+                    w[p] -= T[k, i, p] * xi
+        else:
+            for i in range(D - 1, -1, -1):
+                s = w[i]
+                for p in range(i + 1, D):
+                    s -= T[k, i, p] * x[k, p]
+                x[k, i] = s / T[k, i, i]
+
+
+def _solve_factored(L: NDArray, MT: NDArray, v: NDArray) -> NDArray:
+    """The chain's Gauss-Newton step ``-H^-1 v`` from :func:`_factor_chain` (scaled coordinates):
+    the forward pass, then the same back-substitution as a chain Bayes net's
+    (:func:`chain_step`)."""
+    y = np.empty_like(v)
+    _forward_chain(L, MT, v, y)
+    x = np.empty_like(v)
+    _back_chain(L, MT, y, x, True)
     return x
 
 
@@ -581,49 +622,98 @@ def factor_chain(system) -> tuple[NDArray, NDArray] | None:
     return Hd, Ho
 
 
-def solve_chain(system, factors, space: Space, blocks: list, lo: int) -> NDArray | None:
+def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict | None = None) -> NDArray | None:
     """The Gauss-Newton step of every node (natural units) from :func:`factor_chain`, with
-    :data:`REFINE_STEPS` steps of iterative refinement (the residual ``A^T (A x) + v`` from the
-    rows of ``blocks``, window from node ``lo``): the normal equations square the condition
-    number (a plain solve of the navigation-grade strapdown problem is good to about 1e-4 of the
-    step); one refinement brings it to about 1e-8 of the step (``tests/test_solver.py``: GTSAM's
-    QR as the reference). None when the last refinement's correction was worth more than
-    :data:`CHOLESKY_ERROR_TOL` of the cost: the caller takes GTSAM's QR instead."""
+    iterative refinement (the residual ``A^T (A x) + v`` from the rows of ``blocks``, window from
+    node ``lo``) until a correction ``c`` is worth at most :data:`CHOLESKY_ERROR_TOL` of the cost,
+    ``|A c|^2 / 2``, or :data:`REFINE_STEPS` corrections were made: the normal equations square
+    the condition number (a plain solve of the navigation-grade strapdown problem is good to about
+    1e-4 of the step); one refinement brings it to about 1e-8 of the step, a second one a long
+    first step (``tests/test_solver.py``: GTSAM's QR as the reference). None when the last
+    correction was still worth more: the caller takes GTSAM's QR instead.
+
+    ``info`` (optional) receives ``refinements`` (the corrections made) and ``promise``, the
+    decrease of the cost the linear model promises for the step, ``-(x . v) - x . H x / 2``
+    (scaled coordinates; :func:`model_decrease` of the step, from the products the refinement
+    formed, without a pass over the blocks)."""
     v = system[2]
     L, MT = factors
     scale = np.asarray(space.scale, float)
+    rows = list(_chain_rows(blocks, lo))
     x = _solve_factored(L, MT, v)
-    c = np.zeros_like(x)
-    for _ in range(REFINE_STEPS):
-        r = v.copy()  # H x = -v: the residual, as a right-hand side "v"
-        for k, A1, A2, two, _b in _chain_rows(blocks, lo):
-            _apply_rows(r, k, A1, A2, two, scale, x)
-        c = _solve_factored(L, MT, r)
+    Hx = np.zeros_like(x)
+    for k, A1, A2, two, _b in rows:
+        _apply_rows(Hx, k, A1, A2, two, scale, x)
+    ok = False
+    steps = 0
+    for steps in range(1, REFINE_STEPS + 1):
+        c = _solve_factored(L, MT, v + Hx)  # H x = -v: the residual, as a right-hand side "v"
+        if not np.all(np.isfinite(c)):
+            break
         x += c
-    if not np.all(np.isfinite(x)):
+        Hc = np.zeros_like(c)
+        for k, A1, A2, two, _b in rows:
+            _apply_rows(Hc, k, A1, A2, two, scale, c)
+        Hx += Hc
+        # what the correction was worth, |A c|^2 / 2: a bound on the size of the error left, in
+        # the metric of the posterior (near convergence the gradient A^T b is small and its
+        # rounding large relative to it, but not relative to the sigmas)
+        if 0.5 * float(np.sum(c * Hc)) <= CHOLESKY_ERROR_TOL:
+            ok = True
+            break
+    if info is not None:
+        info["refinements"] = steps
+    if not ok or not np.all(np.isfinite(x)):
         return None
-    # what the last correction was worth, |A c|^2 / 2: the size of the error left, in the metric
-    # of the posterior (near convergence the gradient A^T b is small and its rounding large
-    # relative to it, but not relative to the sigmas)
-    Hc = np.zeros_like(c)
-    for k, A1, A2, two, _b in _chain_rows(blocks, lo):
-        _apply_rows(Hc, k, A1, A2, two, scale, c)
-    if not 0.5 * float(np.sum(c * Hc)) <= CHOLESKY_ERROR_TOL:
-        return None
+    if info is not None:
+        info["promise"] = -float(np.sum(x * v)) - 0.5 * float(np.sum(x * Hx))
     return x * scale[None, :]
 
 
-def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None) -> Marginals:
-    """Marginal covariances of the nodes ``[lo, hi)`` at ``x``."""
+def factored_marginals(factors, space: Space) -> Marginals:
+    """Marginal covariances of every node from :func:`factor_chain`'s block Cholesky factors of a
+    plain chain: ``H = L L^T = R^T R`` with the block upper-bidiagonal ``R`` (``R_k = L_k^T`` on
+    the diagonal, ``MT_k`` beside it) is the square-root information of a chain Bayes net, so the
+    backward recursion of :func:`chain_marginals` gives the diagonal blocks of ``H^-1`` in O(n)
+    (``tests/test_solver.py``: GTSAM's QR marginals as the reference). The factors are
+    overwritten."""
+    L, MT = factors
+    n, D, _ = L.shape
+    R = np.swapaxes(L, -1, -2).copy()
+    S = np.zeros((n, D, D))
+    S[:n - 1] = MT
+    del L, MT, factors
+    return chain_marginals(ChainConditionals(R, S, np.zeros((n, D)), space))
+
+
+def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None,
+              stats: dict | None = None) -> Marginals:
+    """Marginal covariances of the nodes ``[lo, hi)`` at ``x``: of a plain chain from the block
+    Cholesky factors of its normal equations (:func:`factored_marginals`), else (a static
+    variable, or an information not positive definite to rounding) from GTSAM's QR
+    (:func:`chain_covariances`); ``stats["qr_marginals"]``, if given, counts the latter."""
     hi = problem.n_nodes if hi is None else hi  # type: ignore[attr-defined]
-    g = graph(problem.blocks(x, lo, hi, prior), problem.space, lo, hi - lo)
+    B = problem.blocks(x, lo, hi, prior)
+    system = chain_system(B, problem.space, lo, hi - lo)
+    factors = factor_chain(system) if system is not None else None
+    del system
+    if factors is not None:
+        del B
+        return factored_marginals(factors, problem.space)
+    if stats is not None:
+        stats["qr_marginals"] = stats.get("qr_marginals", 0) + 1
+    g = graph(B, problem.space, lo, hi - lo)
+    del B
     return chain_covariances(eliminate(g), hi - lo, problem.space)
 
 
 def new_stats() -> dict:
-    """The solver's counters: iterations, cost and time split (s), convergence, warnings."""
+    """The solver's counters: iterations, cost and time split (s), convergence, warnings;
+    ``qr_solves``, the Gauss-Newton steps of a plain chain that GTSAM's QR took because its normal
+    equations could not (not positive definite, or the refinement did not settle), and
+    ``refinements``, the block-Cholesky refinement steps (:func:`solve_chain`)."""
     return {"iterations": 0, "build_s": 0.0, "graph_s": 0.0, "solve_s": 0.0, "line_search_s": 0.0, "cost": np.nan,
-            "converged": False, "warnings": []}
+            "converged": False, "warnings": [], "qr_solves": 0, "refinements": 0}
 
 
 def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None, prior: Any = None,
@@ -674,17 +764,19 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         system = chain_system(B, sp, lo, n)
         factors = factor_chain(system) if system is not None else None
         t2 = time.perf_counter()
-        d = solve_chain(system, factors, sp, B, lo) if factors is not None else None
+        info: dict = {}
+        d = solve_chain(system, factors, sp, B, lo, info) if factors is not None else None
+        stats["refinements"] += info.get("refinements", 0)
         ds = None
         if d is None:
-            if system is not None:
-                stats["qr_solves"] = stats.get("qr_solves", 0) + 1
+            if system is not None:  # a plain chain the normal equations could not solve
+                stats["qr_solves"] += 1
             g = graph(B, sp, lo, n)
             t2 = time.perf_counter()
             d, ds = solve(g, n, sp)
             del g
         del system, factors
-        promise = model_decrease(B, d, ds, lo)
+        promise = info["promise"] if "promise" in info and d is not None and ds is None else model_decrease(B, d, ds, lo)
         del B  # the line search builds its own
         t3 = time.perf_counter()
         stats["build_s"] += t1 - t0
@@ -1085,35 +1177,12 @@ def chain_eliminate(problem: Problem, x: Any, lo: int = 0, hi: int | None = None
     return ChainConditionals(R, S, dv, sp)
 
 
-def _back_substitute_py(R: NDArray, S: NDArray, d: NDArray, y: NDArray) -> None:
-    """``y_k = R_k^-1 (d_k - S_k y_k+1)`` from the last node back, into ``y`` (compiled by numba:
-    a Python loop of small triangular solves costs 20 us a node)."""
-    n, D = d.shape
-    for k in range(n - 1, -1, -1):
-        for i in range(D - 1, -1, -1):
-            acc = d[k, i]
-            if k < n - 1:
-                for j in range(D):
-                    acc -= S[k, i, j] * y[k + 1, j]
-            for j in range(i + 1, D):
-                acc -= R[k, i, j] * y[k, j]
-            y[k, i] = acc / R[k, i, i]
-
-
-try:
-    import numba as _numba
-
-    _back_substitute = _numba.njit(cache=True)(_back_substitute_py)
-except ImportError:  # pragma: no cover - numba is a dependency
-    _back_substitute = _back_substitute_py
-
-
 def chain_step(cond: ChainConditionals) -> tuple[NDArray, NDArray | None]:
     """Back-substitution of :func:`chain_eliminate`'s conditionals: the step of every node
     (n, D) and of the static variable (P,) or None, natural units (as :func:`solve`)."""
     sp = cond.space
     y = np.zeros_like(cond.d)
-    _back_substitute(cond.R, cond.S, cond.d, y)
+    _back_chain(cond.R, cond.S, cond.d, y, False)
     scale = np.r_[sp.scale, sp.static_scale] if sp.P else sp.scale
     y *= scale[None, :]
     ds = y[0, sp.D:].copy() if sp.P else None
