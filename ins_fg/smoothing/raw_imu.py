@@ -22,6 +22,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -951,6 +952,57 @@ def effective_bias(p: Prepared, L: Layout, x: State, i: NDArray):
     return b6, dsf
 
 
+@numba.njit(cache=True)
+def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, inv_sq, r_aux, aux0, Ai, Aj, bb):
+    """The between block's rows, in one pass: the whitened IMU rows ``W [J_i | J_b H_b | J_b dsf]``,
+    ``W J_j`` and ``W res`` (rows 0-8), the bias transitions (diagonals ``dz_i``, ``dz_j``,
+    residual ``r_z``: rows and columns ``9 ..``) and the auxiliary random walks (``-+inv_sq``,
+    residual ``r_aux``, columns from ``aux0``), into the zeroed ``Ai``, ``Aj``, ``bb``."""
+    n = W.shape[0]
+    nz = H_b.shape[1]
+    na = inv_sq.shape[1]
+    wjb = np.empty(6)
+    for q in range(n):
+        for r in range(9):
+            for c in range(9):
+                si = 0.0
+                sj = 0.0
+                for e in range(9):
+                    w = W[q, r, e]
+                    si += w * Ji[q, e, c]
+                    sj += w * Jj[q, e, c]
+                Ai[q, r, c] = si
+                Aj[q, r, c] = sj
+            sb = 0.0
+            for e in range(9):
+                sb += W[q, r, e] * res[q, e]
+            bb[q, r] = sb
+            for c in range(6):
+                sb = 0.0
+                for e in range(9):
+                    sb += W[q, r, e] * Jb[q, e, c]
+                wjb[c] = sb
+            for c in range(nz):
+                sb = 0.0
+                for e in range(6):
+                    sb += wjb[e] * H_b[e, c]
+                Ai[q, r, 9 + c] = sb
+            if has_sf:
+                for c in range(6):
+                    sb = 0.0
+                    for e in range(6):
+                        sb += wjb[e] * dsf[q, e, c]
+                    Ai[q, r, sf0 + c] = sb
+        for t in range(nz):
+            Ai[q, 9 + t, 9 + t] = dz_i[q, t]
+            Aj[q, 9 + t, 9 + t] = dz_j[q, t]
+            bb[q, 9 + t] = r_z[q, t]
+        for t in range(na):
+            Ai[q, 9 + nz + t, aux0 + t] = -inv_sq[q, t]
+            Aj[q, 9 + nz + t, aux0 + t] = inv_sq[q, t]
+            bb[q, 9 + nz + t] = r_aux[q, t]
+
+
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
                     fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
                     bhi: int | None = None, xoff: int = 0, with_prior: bool = True):
@@ -968,35 +1020,21 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
                                  p.pre.cov[i], p.pre.bias_hat)
         b6, dsf = effective_bias(p, L, x, i)
         res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
-        W = p.pre_whiten[i]
         n = len(i)
-        R_ = L.D
-        Ai = np.zeros((n, R_, L.D))
-        Aj = np.zeros((n, R_, L.D))
-        bb = np.zeros((n, R_))
-        WJb = W @ Jb
-        Ai[:, 0:9, 0:9] = W @ Ji
-        Ai[:, 0:9, 9:9 + L.nz] = WJb @ L.H_b
-        if dsf is not None:
-            Ai[:, 0:9, L.sf] = WJb @ dsf
-        Aj[:, 0:9, 0:9] = W @ Jj
-        bb[:, 0:9] = np.einsum("nij,nj->ni", W, res)
+        Ai = np.zeros((n, L.D, L.D))
+        Aj = np.zeros((n, L.D, L.D))
+        bb = np.zeros((n, L.D))
         dt = pre.dt_s
         za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
         za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
         ra, dia, dja = fbias.bias_residuals(p.acc_proc, za_i, za_j, dt)
         rg, dig, djg = fbias.bias_residuals(p.gyr_proc, zg_i, zg_j, dt)
-        idx = np.arange(L.nz)
-        Ai[:, 9 + idx, 9 + idx] = np.hstack([dia, dig])
-        Aj[:, 9 + idx, 9 + idx] = np.hstack([dja, djg])
-        bb[:, 9:9 + L.nz] = np.hstack([ra, rg])
         # the auxiliary states: random walks
         sq = L.aux_rw_rts[None, :] * np.sqrt(dt)[:, None]
-        r0 = 9 + L.nz
-        ax = np.arange(L.n_aux)
-        Ai[:, r0 + ax, L.aux.start + ax] = -1.0 / sq
-        Aj[:, r0 + ax, L.aux.start + ax] = 1.0 / sq
-        bb[:, r0:] = (x.aux[i + 1] - x.aux[i]) / sq
+        _fill_between(p.pre_whiten[i], Ji, Jj, Jb, res, L.H_b, dsf if dsf is not None else np.zeros((1, 6, 6)),
+                      dsf is not None, L.sf.start if L.sf is not None else 0, np.hstack([dia, dig]),
+                      np.hstack([dja, djg]), np.hstack([ra, rg]), 1.0 / sq, (x.aux[i + 1] - x.aux[i]) / sq,
+                      L.aux.start, Ai, Aj, bb)
         out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
     nodes = np.arange(lo, N)
     # prior on the first node (batch) or the marginal from the fixed-lag window

@@ -361,15 +361,9 @@ def chain_covariances(bn, n: int, space: Space) -> Marginals:
                 raise SolverError(f"internal: node {k} is conditioned on {keys[1:]}, not on node {k + 1}")
             Sn[k] = A[:, D:2 * D]
     del conds, by_key
-    Ri = np.linalg.inv(R)
-    del R
-    Gx = Ri @ Sn
+    _chain_covariance_recursion(R, Sn)  # R becomes the covariances
+    Pn = R
     del Sn
-    Pn = Ri @ np.swapaxes(Ri, -1, -2)
-    del Ri
-    for k in range(n - 2, -1, -1):  # G = -Gx: the sign cancels in G P G^T
-        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
-    del Gx
     sc = sp.scale
     Pn *= sc[None, :, None]
     Pn *= sc[None, None, :]
@@ -381,45 +375,118 @@ def chain_covariances(bn, n: int, space: Space) -> Marginals:
 
 # ----------------------------------------------------------------------------- the chain's normal equations
 @numba.njit(cache=True)
-def _accumulate(Hd, Ho, v, keys, A1, A2, two, b, scale):
+def _row_groups(A1, A2, two):
+    """The sparsity of a block's rows, shared by its ``n`` factors: for each row ``t`` the
+    columns ``c1[t, :n1[t]]`` of ``A1`` (and ``c2[t, :n2[t]]`` of ``A2``) that are non-zero in
+    any factor, and the groups of consecutive rows with the same columns (rows
+    ``g[j] .. g[j + 1] - 1``): a process model's whitened IMU rows form one group, its random
+    walks a group each."""
+    n, r, D = A1.shape
+    nz1 = np.zeros((r, D), np.bool_)
+    nz2 = np.zeros((r, D), np.bool_)
+    for q in range(n):
+        for t in range(r):
+            for c in range(D):
+                if A1[q, t, c] != 0.0:
+                    nz1[t, c] = True
+                if two and A2[q, t, c] != 0.0:
+                    nz2[t, c] = True
+    c1 = np.zeros((r, D), np.int64)
+    c2 = np.zeros((r, D), np.int64)
+    n1 = np.zeros(r, np.int64)
+    n2 = np.zeros(r, np.int64)
+    for t in range(r):
+        for c in range(D):
+            if nz1[t, c]:
+                c1[t, n1[t]] = c
+                n1[t] += 1
+            if nz2[t, c]:
+                c2[t, n2[t]] = c
+                n2[t] += 1
+    g = np.zeros(r + 1, np.int64)
+    ng = 0
+    for t in range(r):
+        same = t > 0
+        if same:
+            for c in range(D):
+                if nz1[t, c] != nz1[t - 1, c] or nz2[t, c] != nz2[t - 1, c]:
+                    same = False
+                    break
+        if not same:
+            g[ng] = t
+            ng += 1
+    g[ng] = r
+    return c1, n1, c2, n2, g[:ng + 1].copy()
+
+
+@numba.njit(cache=True)
+def _gather(A, q, t0, t1, cols, m, scale, G):
+    """``G[:t1 - t0, :m]`` = the rows ``t0 .. t1 - 1`` of factor ``q`` at the columns ``cols``,
+    scaled."""
+    for t in range(t0, t1):
+        for x in range(m):
+            c = cols[x]
+            G[t - t0, x] = A[q, t, c] * scale[c]
+
+
+@numba.njit(cache=True)
+def _accumulate(Hd, Ho, v, keys, A1, A2, two, b, scale, c1, n1, c2, n2, g):
     """Add the rows ``b + A1 dx_k1 (+ A2 dx_k2)`` (``k2 = k1 + 1``) to the chain's information
     ``Hd`` (node blocks), ``Ho`` (blocks ``k, k + 1``) and ``v = A^T b``, in scaled coordinates,
-    skipping the zero entries of each row (most rows touch a few states)."""
+    on the non-zero columns of each group of rows (:func:`_row_groups`): the products are formed
+    on the group's columns and added to the blocks once per group."""
     n, r, D = A1.shape
-    i1 = np.empty(D, np.int64)
-    a1 = np.empty(D)
-    i2 = np.empty(D, np.int64)
-    a2 = np.empty(D)
+    G1 = np.zeros((r, D))
+    G2 = np.zeros((r, D))
+    H11 = np.empty((D, D))
+    H12 = np.empty((D, D))
+    H22 = np.empty((D, D))
     for q in range(n):
         k1 = keys[q, 0]
         k2 = keys[q, 1] if two else k1
-        for t in range(r):
-            m1 = 0
-            for c in range(D):
-                if A1[q, t, c] != 0.0:
-                    i1[m1] = c
-                    a1[m1] = A1[q, t, c] * scale[c]
-                    m1 += 1
-            m2 = 0
-            if two:
-                for c in range(D):
-                    if A2[q, t, c] != 0.0:
-                        i2[m2] = c
-                        a2[m2] = A2[q, t, c] * scale[c]
-                        m2 += 1
-            bt = b[q, t]
+        for j in range(len(g) - 1):
+            t0, t1 = g[j], g[j + 1]
+            nt = t1 - t0
+            m1 = n1[t0]
+            m2 = n2[t0] if two else 0
+            _gather(A1, q, t0, t1, c1[t0], m1, scale, G1)
+            if m2:
+                _gather(A2, q, t0, t1, c2[t0], m2, scale, G2)
+            H11[:m1, :m1] = 0.0
+            H12[:m1, :m2] = 0.0
+            H22[:m2, :m2] = 0.0
+            for t in range(nt):
+                bt = b[q, t0 + t]
+                for x in range(m1):
+                    ax = G1[t, x]
+                    if ax != 0.0:
+                        v[k1, c1[t0, x]] += ax * bt
+                        for y in range(x + 1):  # the lower triangle: H11 is symmetric
+                            H11[x, y] += ax * G1[t, y]
+                        for y in range(m2):
+                            H12[x, y] += ax * G2[t, y]
+                for x in range(m2):
+                    ax = G2[t, x]
+                    if ax != 0.0:
+                        v[k2, c2[t0, x]] += ax * bt
+                        for y in range(x + 1):
+                            H22[x, y] += ax * G2[t, y]
             for x in range(m1):
-                ax = a1[x]
-                v[k1, i1[x]] += ax * bt
-                for y in range(m1):
-                    Hd[k1, i1[x], i1[y]] += ax * a1[y]
+                ix = c1[t0, x]
+                for y in range(x):
+                    h = H11[x, y]
+                    Hd[k1, ix, c1[t0, y]] += h
+                    Hd[k1, c1[t0, y], ix] += h
+                Hd[k1, ix, ix] += H11[x, x]
                 for y in range(m2):
-                    Ho[k1, i1[x], i2[y]] += ax * a2[y]
+                    Ho[k1, ix, c2[t0, y]] += H12[x, y]
             for x in range(m2):
-                ax = a2[x]
-                v[k2, i2[x]] += ax * bt
-                for y in range(m2):
-                    Hd[k2, i2[x], i2[y]] += ax * a2[y]
+                ix = c2[t0, x]
+                for y in range(x):
+                    h = H22[x, y]
+                    Hd[k2, ix, c2[t0, y]] += h
+                    Hd[k2, c2[t0, y], ix] += h
+                Hd[k2, ix, ix] += H22[x, x]
 
 
 @numba.njit(cache=True)
@@ -551,42 +618,43 @@ def _solve_factored(L: NDArray, MT: NDArray, v: NDArray) -> NDArray:
 
 
 @numba.njit(cache=True)
-def _apply_rows(out, keys, A1, A2, two, scale, x):
+def _apply_rows(out, keys, A1, A2, two, scale, x, c1, n1, c2, n2, g):
     """Add ``A^T A x`` of the rows (as :func:`_accumulate` takes them) to ``out``, scaled
-    coordinates, skipping zero entries."""
+    coordinates, on the non-zero columns of each row (:func:`_row_groups`)."""
     n, r, D = A1.shape
     for q in range(n):
         k1 = keys[q, 0]
         k2 = keys[q, 1] if two else k1
         for t in range(r):
+            m1 = n1[t]
+            m2 = n2[t] if two else 0
             s = 0.0
-            for c in range(D):
-                if A1[q, t, c] != 0.0:
-                    s += A1[q, t, c] * scale[c] * x[k1, c]
-            if two:
-                for c in range(D):
-                    if A2[q, t, c] != 0.0:
-                        s += A2[q, t, c] * scale[c] * x[k2, c]
+            for i in range(m1):
+                c = c1[t, i]
+                s += A1[q, t, c] * scale[c] * x[k1, c]
+            for i in range(m2):
+                c = c2[t, i]
+                s += A2[q, t, c] * scale[c] * x[k2, c]
             if s == 0.0:
                 continue
-            for c in range(D):
-                if A1[q, t, c] != 0.0:
-                    out[k1, c] += A1[q, t, c] * scale[c] * s
-            if two:
-                for c in range(D):
-                    if A2[q, t, c] != 0.0:
-                        out[k2, c] += A2[q, t, c] * scale[c] * s
+            for i in range(m1):
+                c = c1[t, i]
+                out[k1, c] += A1[q, t, c] * scale[c] * s
+            for i in range(m2):
+                c = c2[t, i]
+                out[k2, c] += A2[q, t, c] * scale[c] * s
 
 
 def _chain_rows(blocks: list, lo: int):
-    """The blocks as :func:`_accumulate` takes them: ``(keys - lo, A1, A2, two, b)``."""
+    """The blocks as :func:`_accumulate` takes them: ``(keys - lo, A1, A2, two, b, groups)``
+    with ``groups`` the rows' sparsity (:func:`_row_groups`)."""
     for _, keys, As, b in blocks:
         if len(keys) == 0:
             continue
         two = keys.shape[1] == 2
         A1 = np.ascontiguousarray(As[0], float)
-        yield (np.asarray(keys, np.int64) - lo, A1, np.ascontiguousarray(As[1], float) if two else A1, two,
-               np.ascontiguousarray(b, float))
+        A2 = np.ascontiguousarray(As[1], float) if two else A1
+        yield (np.asarray(keys, np.int64) - lo, A1, A2, two, np.ascontiguousarray(b, float), _row_groups(A1, A2, two))
 
 
 def chain_system(blocks: list, space: Space, lo: int, n: int):
@@ -607,8 +675,8 @@ def chain_system(blocks: list, space: Space, lo: int, n: int):
     Ho = np.zeros((n - 1, D, D))
     v = np.zeros((n, D))
     scale = np.asarray(space.scale, float)
-    for k, A1, A2, two, b in _chain_rows(blocks, lo):
-        _accumulate(Hd, Ho, v, k, A1, A2, two, b, scale)
+    for k, A1, A2, two, b, grp in _chain_rows(blocks, lo):
+        _accumulate(Hd, Ho, v, k, A1, A2, two, b, scale, *grp)
     return Hd, Ho, v
 
 
@@ -642,8 +710,8 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
     rows = list(_chain_rows(blocks, lo))
     x = _solve_factored(L, MT, v)
     Hx = np.zeros_like(x)
-    for k, A1, A2, two, _b in rows:
-        _apply_rows(Hx, k, A1, A2, two, scale, x)
+    for k, A1, A2, two, _b, grp in rows:
+        _apply_rows(Hx, k, A1, A2, two, scale, x, *grp)
     ok = False
     steps = 0
     for steps in range(1, REFINE_STEPS + 1):
@@ -652,8 +720,8 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
             break
         x += c
         Hc = np.zeros_like(c)
-        for k, A1, A2, two, _b in rows:
-            _apply_rows(Hc, k, A1, A2, two, scale, c)
+        for k, A1, A2, two, _b, grp in rows:
+            _apply_rows(Hc, k, A1, A2, two, scale, c, *grp)
         Hx += Hc
         # what the correction was worth, |A c|^2 / 2: a bound on the size of the error left, in
         # the metric of the posterior (near convergence the gradient A^T b is small and its
@@ -1189,24 +1257,86 @@ def chain_step(cond: ChainConditionals) -> tuple[NDArray, NDArray | None]:
     return y[:, :sp.D], ds
 
 
-def chain_marginals(cond: ChainConditionals, block: int = 4096) -> Marginals:
+@numba.njit(cache=True)
+def _chain_covariance_recursion(R, S):
+    """In place: ``R[k]`` (upper triangular) becomes the covariance ``P_k = R^-1 R^-T + G P_{k+1}
+    G^T`` of node ``k``, ``G = -R_k^-1 S_k``, from the last node back; ``S[k]`` is overwritten
+    (by ``R_k^-1 S_k``). Triangular solves, no explicit inverse of a general matrix; the loops
+    run along rows (contiguous)."""
+    n, D, _ = R.shape
+    Ri = np.empty((D, D))
+    T = np.empty((D, D))
+    Pk = np.empty((D, D))
+    for k in range(n - 1, -1, -1):
+        U = R[k]
+        last = k == n - 1
+        G = S[k]
+        # Ri = U^-1 and G = U^-1 S_k, row by row from the bottom
+        for i in range(D - 1, -1, -1):
+            for j in range(D):
+                Ri[i, j] = 0.0
+            Ri[i, i] = 1.0
+            for p in range(i + 1, D):
+                uip = U[i, p]
+                if uip != 0.0:
+                    for j in range(p, D):
+                        Ri[i, j] -= uip * Ri[p, j]
+                    if not last:
+                        for j in range(D):
+                            G[i, j] -= uip * G[p, j]
+            uii = U[i, i]
+            for j in range(i, D):
+                Ri[i, j] /= uii
+            if not last:
+                for j in range(D):
+                    G[i, j] /= uii
+        # Pk = Ri Ri^T: row i is sum_p Ri[i, p] (row p of Ri^T, lower triangular)
+        for p in range(D):
+            for j in range(D):
+                T[p, j] = Ri[j, p]
+        for i in range(D):
+            for j in range(D):
+                Pk[i, j] = 0.0
+            for p in range(i, D):
+                rip = Ri[i, p]
+                for j in range(p + 1):
+                    Pk[i, j] += rip * T[p, j]
+        if not last:
+            Pn = R[k + 1]
+            # T = G P_{k+1}; Pk += T G^T, i.e. Pk[i, :] += sum_p T[i, p] G[:, p]
+            for i in range(D):
+                for j in range(D):
+                    T[i, j] = 0.0
+                for p in range(D):
+                    gip = G[i, p]
+                    if gip != 0.0:
+                        for j in range(D):
+                            T[i, j] += gip * Pn[p, j]
+            for p in range(D):  # Ri is free: it holds G^T
+                for j in range(D):
+                    Ri[p, j] = G[j, p]
+            for i in range(D):
+                for p in range(D):
+                    tip = T[i, p]
+                    if tip != 0.0:
+                        for j in range(D):
+                            Pk[i, j] += tip * Ri[p, j]
+        for i in range(D):  # symmetric to rounding: keep the mean of the two triangles
+            U[i, i] = Pk[i, i]
+            for j in range(i):
+                U[i, j] = U[j, i] = 0.5 * (Pk[i, j] + Pk[j, i])
+
+
+def chain_marginals(cond: ChainConditionals) -> Marginals:
     """Marginal covariances from :func:`chain_eliminate`'s conditionals by the backward recursion
-    of :func:`chain_covariances`, ``P_k = R^-1 R^-T + G P_{k+1} G^T``, ``G = -R^-1 S``. The
-    conditionals' arrays are overwritten (``R`` by the covariances, ``S`` by ``R^-1 S``) ``block``
-    nodes at a time, so that no more than one extra block is held."""
+    of :func:`chain_covariances`, ``P_k = R^-1 R^-T + G P_{k+1} G^T``, ``G = -R^-1 S``
+    (:func:`_chain_covariance_recursion`, numba). The conditionals' arrays are overwritten
+    (``R`` by the covariances)."""
     sp = cond.space
     R, S = cond.R, cond.S
-    n = len(R)
-    for a in range(0, n, block):
-        sl = slice(a, min(a + block, n))
-        Ri = np.linalg.inv(R[sl])
-        S[sl] = Ri @ S[sl]
-        R[sl] = Ri @ np.swapaxes(Ri, -1, -2)
-        del Ri
-    Pn, Gx = R, S
-    for k in range(n - 2, -1, -1):  # G = -Gx: the sign cancels in G P G^T
-        Pn[k] += Gx[k] @ Pn[k + 1] @ Gx[k].T
-    cond.S = Gx = S = None
+    _chain_covariance_recursion(R, S)
+    Pn = R
+    cond.S = S = None
     sc = np.r_[sp.scale, sp.static_scale] if sp.P else sp.scale
     Pn *= sc[None, :, None]
     Pn *= sc[None, None, :]
