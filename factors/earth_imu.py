@@ -486,6 +486,16 @@ def gravity_gradient(r_e_m: NDArray) -> NDArray:
     return -GM_M3PS2 / rn**3 * (np.eye(3) - 3.0 * u * np.swapaxes(u, -1, -2))
 
 
+def _skew_rows(v: NDArray) -> NDArray:
+    """``skew`` of (n, 3) vectors into a fresh (n, 3, 3) array (without the stacking of
+    :func:`ins_fg.rotations.skew`, whose copies cost more than the factor's arithmetic)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
 def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, C_j: NDArray, r_j: NDArray,
                   v_j: NDArray, bias_i: NDArray, jacobians: bool = True):
     """Residuals (and Jacobians) of ``n`` IMU factors between consecutive node states.
@@ -544,13 +554,13 @@ def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, 
     J_b[:, 0:3, :] = -Jri @ MT @ pre.H_bias[:, 0:3, :]
     t2 = t1[:, :, None]
     # position rows
-    J_i[:, 3:6, 0:3] = skew(np.einsum("nij,nj->ni", CiT, w_p))
+    J_i[:, 3:6, 0:3] = _skew_rows(np.einsum("nij,nj->ni", CiT, w_p))
     J_i[:, 3:6, 3:6] = CiT @ (-I3 - t2 * W - t2**2 / 3.0 * Gg_i)
     J_i[:, 3:6, 6:9] = -t2 * CiT
     J_j[:, 3:6, 3:6] = CiT @ E @ (I3 - t2**2 / 6.0 * Gg_j)
     J_b[:, 3:6, :] = -pre.H_bias[:, 3:6, :]
     # velocity rows
-    J_i[:, 6:9, 0:3] = skew(np.einsum("nij,nj->ni", CiT, w_v))
+    J_i[:, 6:9, 0:3] = _skew_rows(np.einsum("nij,nj->ni", CiT, w_v))
     J_i[:, 6:9, 3:6] = CiT @ (-W - 0.5 * t2 * Gg_i)
     J_i[:, 6:9, 6:9] = -CiT
     J_j[:, 6:9, 3:6] = CiT @ E @ (W - 0.5 * t2 * Gg_j)

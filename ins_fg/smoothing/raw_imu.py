@@ -1060,7 +1060,7 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
                                     np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
         J = to_state_tangent(p, J, k)
         w = np.sqrt(fix_w[m])[:, None] * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
-        out.append(("fix", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+        out.append(("fix", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
     hd = p.headm
     if hd is not None:
         m = (hd["node"] >= lo) & (hd["node"] < N)
@@ -1070,7 +1070,7 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
             res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
             J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2)
             w = np.sqrt(head_w[m])[:, None]
-            out.append(("heading", k[:, None], [_pad(J, L, 0) * w[:, :, None]], res * w))
+            out.append(("heading", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
     lg = p.logm
     if lg is not None:
         m = (lg["node"] >= lo) & (lg["node"] < N)
@@ -1080,10 +1080,10 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
             res, J, Ja = fmeas.log_speed(C_use, v_use, x.aux[k][:, L.log_cols], lg["z"][m], lg["sigma"][m],
                                          lg["axis"][m], lg["through_water"])
             J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2) + J[:, :, 6:9] @ dv_dth
-            A = _pad(J, L, 0)
-            A[:, :, L.aux.start:L.aux.start + 4] = Ja
             w = np.sqrt(log_w[m])[:, None]
-            out.append(("log", k[:, None], [A * w[:, :, None]], res * w))
+            A = _pad(J * w[:, :, None], L, 0)
+            A[:, :, L.aux.start:L.aux.start + 4] = Ja * w[:, :, None]
+            out.append(("log", k[:, None], [A], res * w))
     if p.use_aux:
         lat, lon, _ = frames.lla_from_ecef(x.r[nodes])
         up = frames.up_ecef(lat, lon)
