@@ -174,3 +174,77 @@ def test_badly_conditioned_chain_step_is_accurate_or_left_to_qr():
     s = pb.space.scale
     if d_chol is not None:
         assert np.max(np.abs(d_chol - d_qr) / s) <= 1e-5 * np.max(np.abs(d_qr / s))
+
+
+@pytest.mark.parametrize("n, seed, stiff", [(40, 1, None), (200, 5, None), (300, 4, 1e-5)])
+def test_cholesky_marginals_equal_gtsam_qr_marginals(n, seed, stiff):
+    """The marginals of a plain chain from its block Cholesky factors (factored_marginals) equal
+    GTSAM's QR marginals of the same blocks: to 1e-6 of each sigma on random chains (information
+    condition numbers 1e15 to 1e17 in scaled units), 1e-5 with two nearly static states whose
+    random walks are 1e5 times tighter than their scale (the raw-IMU scale factors' kind)."""
+    pb = Chain(n, 6, 0, seed=seed)
+    if stiff is not None:
+        pb.Wq = pb.Wq.copy()
+        pb.Wq[4:] /= stiff
+        pb.F[:, 4:, :] = 0.0
+        pb.F[:, 4:, 4:] = np.eye(2)
+    x0 = (np.zeros((n, 6)), np.zeros(0))
+    B = pb.blocks(x0, 0, n, None)
+    factors = sv.factor_chain(sv.chain_system(B, pb.space, 0, n))
+    assert factors is not None
+    m_c = sv.factored_marginals(factors, pb.space).nodes
+    m_q = sv.chain_covariances(sv.eliminate(sv.graph(B, pb.space, 0, n)), n, pb.space).nodes
+    s_c, s_q = np.sqrt(np.einsum("nii->ni", m_c)), np.sqrt(np.einsum("nii->ni", m_q))
+    tol = 1e-6 if stiff is None else 1e-5
+    assert np.max(np.abs(s_c - s_q) / s_q) <= tol
+    # the correlations too (the full blocks, relative to the diagonal)
+    assert np.max(np.abs(m_c - m_q) / (s_q[:, :, None] * s_q[:, None, :])) <= tol
+    # marginals() takes this path for a plain chain, and counts no QR marginals
+    st = {}
+    m = sv.marginals(pb, x0, stats=st)
+    np.testing.assert_allclose(m.nodes, m_c, rtol=1e-12, atol=1e-14 * np.abs(m_c).max())
+    assert st.get("qr_marginals", 0) == 0
+
+
+def test_refinement_runs_until_the_correction_is_negligible():
+    """solve_chain refines until a correction is worth at most CHOLESKY_ERROR_TOL of the cost
+    (|A c|^2 / 2): the step it returns is then within that of GTSAM's QR step in the posterior's
+    metric, whatever its length (here 1e3 state scales, 1e-5 of it in scale units); with a
+    tolerance the first correction misses, a second one is made; with one correction allowed
+    and missed, the step is refused (QR decides); the promised decrease it reports is
+    model_decrease's."""
+    pb = Chain(60, 6, 0, seed=11)
+    x0 = (np.random.default_rng(3).normal(size=(60, 6)) * pb.space.scale * 1e3, np.zeros(0))
+    B = pb.blocks(x0, 0, 60, None)
+    zero_b = [(kind, keys, As, np.zeros_like(b)) for kind, keys, As, b in B]
+
+    def run(steps, tol):
+        old = sv.REFINE_STEPS, sv.CHOLESKY_ERROR_TOL
+        sv.REFINE_STEPS, sv.CHOLESKY_ERROR_TOL = steps, tol
+        try:
+            system = sv.chain_system(B, pb.space, 0, 60)
+            info = {}
+            return sv.solve_chain(system, sv.factor_chain(system), pb.space, B, 0, info), info
+        finally:
+            sv.REFINE_STEPS, sv.CHOLESKY_ERROR_TOL = old
+
+    d_qr, _ = sv.solve(sv.graph(B, pb.space, 0, 60), 60, pb.space)
+
+    def err(d):  # |A (d - d_qr)|^2 / 2
+        return -sv.model_decrease(zero_b, d - d_qr, None, 0)
+
+    d, info = run(sv.REFINE_STEPS, sv.CHOLESKY_ERROR_TOL)
+    assert d is not None and info["worth"] <= sv.CHOLESKY_ERROR_TOL
+    assert err(d) <= sv.CHOLESKY_ERROR_TOL
+    assert info["promise"] == pytest.approx(sv.model_decrease(B, d, None, 0), rel=1e-8)
+    _, one = run(1, 0.0)  # what the first correction was worth
+    assert one["refinements"] == 1 and 0.0 < one["worth"] < 1e-3
+    d2, two = run(3, 0.5 * one["worth"])
+    assert two["refinements"] >= 2 and d2 is not None and two["worth"] <= 0.5 * one["worth"]
+    assert err(d2) <= one["worth"]
+    d1, _ = run(1, 0.5 * one["worth"])
+    assert d1 is None
+    # Gauss-Newton on the plain chain: no QR step, the counters in the stats
+    st = sv.new_stats()
+    sv.gauss_newton(pb, x0, stats=st)
+    assert st["qr_solves"] == 0 and st["refinements"] >= st["iterations"]

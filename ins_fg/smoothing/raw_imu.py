@@ -1218,7 +1218,7 @@ class RawImuProblem:
               "log": np.sqrt(w.log)}
         out = []
         for kind, keys, As, b in c[2]:
-            if kind in sw:
+            if kind in sw and not np.all(sw[kind] == 1.0):  # unit weights (no reweighting yet): no copy
                 f = sw[kind]
                 As, b = [A * f[:, None, None] for A in As], b * f[:, None]
             out.append((kind, keys, As, b))

@@ -20,11 +20,12 @@ GTSAM sees it, so that states in metres and in radians per second keep their pre
 
 A plain chain (no static variable, every block on one node or on two neighbours) takes its
 Gauss-Newton steps from its normal equations, block-tridiagonal, accumulated from the rows and
-factored by block Cholesky in time order, with one iterative refinement from the rows
+factored by block Cholesky in time order, with iterative refinement from the rows
 (:func:`chain_system`, :func:`factor_chain`, :func:`solve_chain`, numba); an iteration whose
-refinement shows the step inaccurate (a condition number near the limit of the squared system),
-or whose information is not positive definite, goes to GTSAM's QR below, and so do the
-marginals. A static variable is carried by every node as a copy tied to the next node's
+refinement does not settle (a condition number near the limit of the squared system), or whose
+information is not positive definite, goes to GTSAM's QR below. Its marginals come from the
+same factors (:func:`factored_marginals`: ``L L^T`` is the square-root information of a chain
+Bayes net). A static variable is carried by every node as a copy tied to the next node's
 (:func:`augment`), so the graph is always a chain. Elimination is QR in time order: each conditional is on the next
 node, so the Bayes net is a chain and the marginal covariances follow by an O(n) backward
 recursion (the Rauch-Tung-Striebel form of the square-root smoother), with no normal equations
@@ -700,7 +701,8 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
     first step (``tests/test_solver.py``: GTSAM's QR as the reference). None when the last
     correction was still worth more: the caller takes GTSAM's QR instead.
 
-    ``info`` (optional) receives ``refinements`` (the corrections made) and ``promise``, the
+    ``info`` (optional) receives ``refinements`` (the corrections made), ``worth`` (the last
+    one's, ``|A c|^2 / 2``) and, for a step returned, ``promise``, the
     decrease of the cost the linear model promises for the step, ``-(x . v) - x . H x / 2``
     (scaled coordinates; :func:`model_decrease` of the step, from the products the refinement
     formed, without a pass over the blocks)."""
@@ -714,6 +716,7 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
         _apply_rows(Hx, k, A1, A2, two, scale, x, *grp)
     ok = False
     steps = 0
+    worth = np.inf
     for steps in range(1, REFINE_STEPS + 1):
         c = _solve_factored(L, MT, v + Hx)  # H x = -v: the residual, as a right-hand side "v"
         if not np.all(np.isfinite(c)):
@@ -726,11 +729,13 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
         # what the correction was worth, |A c|^2 / 2: a bound on the size of the error left, in
         # the metric of the posterior (near convergence the gradient A^T b is small and its
         # rounding large relative to it, but not relative to the sigmas)
-        if 0.5 * float(np.sum(c * Hc)) <= CHOLESKY_ERROR_TOL:
+        worth = 0.5 * float(np.sum(c * Hc))
+        if worth <= CHOLESKY_ERROR_TOL:
             ok = True
             break
     if info is not None:
         info["refinements"] = steps
+        info["worth"] = worth
     if not ok or not np.all(np.isfinite(x)):
         return None
     if info is not None:
