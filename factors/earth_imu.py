@@ -121,9 +121,35 @@ def supersample(dth_rad: NDArray, dv_mps: NDArray, seg_start: NDArray, seg_end: 
     -------
     dtheta_rad : (m, 3) rotation vector of each super-sample (start frame to end frame).
     dv_mps : (m, 3) velocity increment of each super-sample, resolved in its start frame.
+
+    The raw increments may be any array-like whose ``[a:b]`` slices are float arrays (a
+    :class:`ins_fg.io.mcap_log.QuantizedArray`, the log's counts): they are read
+    :data:`SUPERSAMPLE_SPAN` samples at a time, so no float64 copy of a whole record is made.
+    The super-samples are the same, bit for bit, however the record is cut.
     """
-    return _supersample_kernel(np.ascontiguousarray(dth_rad, float), np.ascontiguousarray(dv_mps, float),
-                               np.asarray(seg_start, np.int64), np.asarray(seg_end, np.int64))
+    s0 = np.asarray(seg_start, np.int64)
+    s1 = np.asarray(seg_end, np.int64)
+    ordered = len(s0) < 2 or (np.all(np.diff(s0) >= 0) and np.all(np.diff(s1) >= 0))
+    if (isinstance(dth_rad, np.ndarray) and isinstance(dv_mps, np.ndarray)) or not ordered:
+        return _supersample_kernel(np.ascontiguousarray(dth_rad, float), np.ascontiguousarray(dv_mps, float), s0, s1)
+    th_out, v_out = np.zeros((len(s0), 3)), np.zeros((len(s0), 3))
+    k = 0
+    while k < len(s0):
+        # super-samples k .. j - 1, whose raw samples (and the one before the first, which the
+        # coning and sculling terms use) fit in one span
+        lo = max(int(s0[k]) - 1, 0)
+        j = int(np.searchsorted(s1, lo + SUPERSAMPLE_SPAN, side="right"))
+        j = max(j, k + 1)
+        hi = int(s1[k:j].max())
+        th = np.ascontiguousarray(dth_rad[lo:hi], float)
+        dv = np.ascontiguousarray(dv_mps[lo:hi], float)
+        th_out[k:j], v_out[k:j] = _supersample_kernel(th, dv, s0[k:j] - lo, s1[k:j] - lo)
+        k = j
+    return th_out, v_out
+
+
+SUPERSAMPLE_SPAN = 1 << 20
+"""Raw samples :func:`supersample` converts and combines at a time (longer records go span by span)."""
 
 
 @numba.njit(cache=True)

@@ -101,7 +101,8 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
             raise SmootherError("smoother.checkpoint_dir (--checkpoint) applies to a streamed fixed-lag smooth of a "
                                 "raw-IMU log given by its path")
         if not isinstance(log, VoyageLog):
-            log = read_log(log, topics=list(INPUT_TOPICS))
+            # the /imu increments at the log's own precision (int32 counts): half the memory of float64
+            log = read_log(log, topics=list(INPUT_TOPICS), compact_imu=True)
         t_read = time.perf_counter() - wall0
         run, kind = _pick_problem(log, cfg)
         prog.report("check")

@@ -56,6 +56,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from numpy.lib.mixins import NDArrayOperatorsMixin
 from numpy.typing import NDArray
 
 try:
@@ -372,7 +373,9 @@ class VoyageLog:
 
     Every time is on one base: ``start_ns`` (Unix ns). ``t_s`` fields, ``fixes["t_s"]`` and
     ``imu_t_ns`` are relative to it (s or ns); ``log_time_ns`` holds each topic's MCAP log
-    times (Unix ns; for ``/imu`` one per block). ``start_source`` says where ``start_ns`` came
+    times (Unix ns; for ``/imu`` one per block). ``imu_dtheta_rad`` and ``imu_dv_mps`` are
+    float64 (n, 3), or with ``read_log(..., compact_imu=True)`` :class:`QuantizedArray` (the
+    log's int32 counts, read as the same float64 values). ``start_source`` says where ``start_ns`` came
     from: a metadata record's name (``ins_fg.run``, ``ins_fg.log``, ``ins_fg.start``),
     ``"argument"`` (the ``start_ns`` given to :func:`read_log`),
     ``"earliest log time"`` (with a warning) or ``"none"`` (no start and no message).
@@ -390,6 +393,163 @@ class VoyageLog:
     warnings: list[str]
     start_source: str = "none"
     log_time_ns: dict[str, NDArray] = field(default_factory=dict)
+
+
+SUM_SPAN = 1 << 20
+"""Rows a :meth:`QuantizedArray.sum` over rows adds at a time."""
+
+
+class QuantizedArray(NDArrayOperatorsMixin):
+    """IMU increments held at the log's own precision: int32 counts (n, 3) times a quantum.
+
+    ``read_log(..., compact_imu=True)`` puts these in :attr:`VoyageLog.imu_dtheta_rad` and
+    ``imu_dv_mps``: 12 bytes a sample instead of 24 (the ``ins_fg.ImuBlock`` encoding holds
+    counts, docs/log_format.md). It reads like the float64 array it stands for: indexing, numpy
+    functions and arithmetic give ``counts * q`` as float64, exactly the values the float decode
+    gives (the same product), so a slice ``x[a:b]`` costs only that slice. :meth:`rows` and
+    :meth:`take` give compact views and subsets instead.
+
+    ``row_index``, ``row_factor`` (optional): rows whose value is further multiplied by a factor
+    (:func:`ins_fg.smoothing.raw_imu.prepare` scales the sample after a gap to cover it), applied
+    to whatever is read, in the order ``counts * q * factor``.
+    """
+
+    __slots__ = ("counts", "q", "row_index", "row_factor")
+
+    def __init__(self, counts: NDArray, q: float, row_index: NDArray | None = None,
+                 row_factor: NDArray | None = None) -> None:
+        self.counts = counts
+        self.q = float(q)
+        self.row_index = None if row_index is None else np.asarray(row_index, np.int64)
+        self.row_factor = None if row_factor is None else np.asarray(row_factor, float)
+
+    # --------------------------------------------------------------- array protocol
+    @property
+    def shape(self) -> tuple:
+        return self.counts.shape
+
+    @property
+    def ndim(self) -> int:
+        return self.counts.ndim
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(float)
+
+    @property
+    def size(self) -> int:
+        return self.counts.size
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+    def __repr__(self) -> str:
+        return f"QuantizedArray(shape={self.shape}, q={self.q:g})"
+
+    def __getitem__(self, idx) -> NDArray:
+        out = np.multiply(self.counts[idx], self.q)
+        ri = self.row_index
+        if ri is None or not len(ri):
+            return out
+        first = idx[0] if isinstance(idx, tuple) else idx
+        n = len(self.counts)
+        if isinstance(first, slice):
+            a, b, step = first.indices(n)
+            if step == 1:  # the usual case: a span of rows
+                lo, hi = np.searchsorted(ri, [a, max(a, b)])
+                if hi > lo:
+                    out[ri[lo:hi] - a] *= self.row_factor[lo:hi].reshape((-1,) + (1,) * (out.ndim - 1))
+                return out
+            rows = np.arange(a, b, step)
+        else:
+            rows = np.arange(n)[first]
+        if np.ndim(rows) == 0:
+            j = int(np.searchsorted(ri, rows))
+            return out * self.row_factor[j] if j < len(ri) and ri[j] == rows else out
+        pos = np.minimum(np.searchsorted(ri, rows), len(ri) - 1)
+        hit = ri[pos] == rows
+        if hit.any():
+            out[hit] *= self.row_factor[pos[hit]].reshape((-1,) + (1,) * (out.ndim - 1))
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> NDArray:
+        out = self[:]
+        return out if dtype is None else out.astype(dtype, copy=False)
+
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        inputs = tuple(np.asarray(x) if isinstance(x, QuantizedArray) else x for x in inputs)
+        if "out" in kwargs:
+            kwargs["out"] = tuple(np.asarray(x) if isinstance(x, QuantizedArray) else x for x in kwargs["out"])
+        return getattr(ufunc, method)(*inputs, **kwargs)
+
+    def __array_function__(self, func, types, args, kwargs):
+        def conv(a):
+            if isinstance(a, QuantizedArray):
+                return np.asarray(a)
+            if isinstance(a, (list, tuple)):
+                return type(a)(conv(x) for x in a)
+            return a
+
+        return func(*conv(args), **{k: conv(v) for k, v in kwargs.items()})
+
+    # --------------------------------------------------------------- ndarray methods in use
+    def astype(self, dtype, copy: bool = True) -> NDArray:
+        return np.asarray(self).astype(dtype, copy=False)
+
+    def copy(self) -> NDArray:
+        return np.asarray(self)
+
+    def sum(self, axis=None, **kw):
+        if axis == 0 and not kw and self.ndim == 2:  # a span at a time: no full float64 copy
+            out = np.zeros(self.shape[1])
+            for a in range(0, len(self), SUM_SPAN):
+                out += self[a:a + SUM_SPAN].sum(axis=0)
+            return out
+        return np.asarray(self).sum(axis=axis, **kw)
+
+    def mean(self, axis=None, **kw):
+        return np.asarray(self).mean(axis=axis, **kw)
+
+    def __iter__(self):
+        return iter(np.asarray(self))
+
+    # --------------------------------------------------------------- compact views
+    def rows(self, a: int | None, b: int | None) -> "QuantizedArray":
+        """Rows ``[a, b)`` as a compact view (the row factors follow)."""
+        a, b, _ = slice(a, b).indices(len(self.counts))
+        b = max(a, b)
+        ri = rf = None
+        if self.row_index is not None:
+            m = (self.row_index >= a) & (self.row_index < b)
+            ri, rf = self.row_index[m] - a, self.row_factor[m]
+        return QuantizedArray(self.counts[a:b], self.q, ri, rf)
+
+    def take(self, keep: NDArray) -> "QuantizedArray":
+        """The rows where the boolean mask ``keep`` is True, compact (a copy of their counts)."""
+        keep = np.asarray(keep, bool)
+        ri = rf = None
+        if self.row_index is not None:
+            m = keep[self.row_index]
+            new = np.cumsum(keep) - 1
+            ri, rf = new[self.row_index[m]], self.row_factor[m]
+        return QuantizedArray(self.counts[keep], self.q, ri, rf)
+
+    def with_row_factors(self, index: NDArray, factor: NDArray) -> "QuantizedArray":
+        """The same counts, rows ``index`` (increasing) multiplied by ``factor`` when read."""
+        if self.row_index is not None and len(self.row_index):
+            raise ValueError("QuantizedArray: row factors are set already")
+        return QuantizedArray(self.counts, self.q, index, factor)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (the counts)."""
+        return self.counts.nbytes
+
+
+def imu_rows(x, a: int | None, b: int | None):
+    """Rows ``[a, b)`` of an increment array: a view of an ndarray, a compact view of a
+    :class:`QuantizedArray`."""
+    return x.rows(a, b) if isinstance(x, QuantizedArray) else x[a:b]
 
 
 def _column(recs: list[dict], key: str) -> NDArray:
@@ -425,23 +585,46 @@ class _Truncated(Exception):
 class _ImuSink:
     """``/imu`` blocks decoded straight into preallocated arrays (grown geometrically)."""
 
-    def __init__(self, blocks_hint: int, samples_hint: int = 0) -> None:
+    def __init__(self, blocks_hint: int, samples_hint: int = 0, compact: bool = False) -> None:
         self.blocks_hint = max(int(blocks_hint), 0)
         self.samples_hint = max(int(samples_hint), 0)  # a first guess where the block count is unknown
         self.n = 0
         self.nb = 0
         self.t_ns = self.dtheta = self.dv = None
         self.blk = np.empty((max(self.blocks_hint, 64), 3), np.int64)  # log time, t0_ns, t_off_ns[0]
+        # compact: the counts are kept (int32) with the quanta of the first block; a block with
+        # other quanta turns the sink back to float64 increments
+        self.compact = bool(compact)
+        self.q = None
 
     def _grow(self, need: int, per_block: int) -> None:
         if self.t_ns is None:
             cap = max(need, per_block * self.blocks_hint if self.blocks_hint else self.samples_hint)
         else:
             cap = max(need, 2 * len(self.t_ns))
-        t, th, dv = np.empty(cap, np.int64), np.empty((cap, 3)), np.empty((cap, 3))
+        kind = np.int32 if self.compact else float
+        t, th, dv = np.empty(cap, np.int64), np.empty((cap, 3), kind), np.empty((cap, 3), kind)
         if self.t_ns is not None:
             t[: self.n], th[: self.n], dv[: self.n] = self.t_ns[: self.n], self.dtheta[: self.n], self.dv[: self.n]
         self.t_ns, self.dtheta, self.dv = t, th, dv
+
+    def _quanta(self, qt, qv) -> bool:
+        """Whether blocks of quanta ``qt``, ``qv`` (scalars or arrays) go in as counts; a block
+        whose quanta differ from the first block's ends the compact storage."""
+        if not self.compact:
+            return False
+        if self.q is None:
+            self.q = (float(np.ravel(qt)[0]), float(np.ravel(qv)[0]))
+        if np.all(np.asarray(qt) == self.q[0]) and np.all(np.asarray(qv) == self.q[1]):
+            return True
+        n = self.n
+        if self.t_ns is not None:  # to float64 increments, as the float decode gives them
+            th, dv = np.empty((len(self.t_ns), 3)), np.empty((len(self.t_ns), 3))
+            np.multiply(self.dtheta[:n], self.q[0], out=th[:n])
+            np.multiply(self.dv[:n], self.q[1], out=dv[:n])
+            self.dtheta, self.dv = th, dv
+        self.compact = False
+        return False
 
     def add(self, buf, a: int, b: int, log_time: int) -> None:
         """Decode the block ``buf[a:b]``; raises LogError on a bad block (caller names it)."""
@@ -463,8 +646,12 @@ class _ImuSink:
         t = self.t_ns[k:k + n]
         t[:] = off
         t += t0
-        np.multiply(np.frombuffer(buf, "<i4", 3 * n, o + 4 * n).reshape(n, 3), qt, out=self.dtheta[k:k + n])
-        np.multiply(np.frombuffer(buf, "<i4", 3 * n, o + 16 * n).reshape(n, 3), qv, out=self.dv[k:k + n])
+        if self._quanta(qt, qv):
+            self.dtheta[k:k + n] = np.frombuffer(buf, "<i4", 3 * n, o + 4 * n).reshape(n, 3)
+            self.dv[k:k + n] = np.frombuffer(buf, "<i4", 3 * n, o + 16 * n).reshape(n, 3)
+        else:
+            np.multiply(np.frombuffer(buf, "<i4", 3 * n, o + 4 * n).reshape(n, 3), qt, out=self.dtheta[k:k + n])
+            np.multiply(np.frombuffer(buf, "<i4", 3 * n, o + 16 * n).reshape(n, 3), qv, out=self.dv[k:k + n])
         if self.nb == len(self.blk):
             self.blk = np.concatenate([self.blk, np.empty_like(self.blk)])
         self.blk[self.nb] = (log_time, t0, int(off[0]))
@@ -498,8 +685,12 @@ class _ImuSink:
         dv = np.ndarray((m, n, 3), "<i4", buffer=buf, offset=o + 16 * n, strides=(stride, 12, 4))
         t0 = hdr["t0_ns"].astype(np.int64)
         np.add(off, t0[:, None], out=self.t_ns[k:k + mn].reshape(m, n))
-        np.multiply(dth, hdr["q_dtheta_rad"][:, None, None], out=self.dtheta[k:k + mn].reshape(m, n, 3))
-        np.multiply(dv, hdr["q_dv_mps"][:, None, None], out=self.dv[k:k + mn].reshape(m, n, 3))
+        if self._quanta(hdr["q_dtheta_rad"], hdr["q_dv_mps"]):
+            self.dtheta[k:k + mn].reshape(m, n, 3)[:] = dth
+            self.dv[k:k + mn].reshape(m, n, 3)[:] = dv
+        else:
+            np.multiply(dth, hdr["q_dtheta_rad"][:, None, None], out=self.dtheta[k:k + mn].reshape(m, n, 3))
+            np.multiply(dv, hdr["q_dv_mps"][:, None, None], out=self.dv[k:k + mn].reshape(m, n, 3))
         while self.nb + m > len(self.blk):
             self.blk = np.concatenate([self.blk, np.empty_like(self.blk)])
         self.blk[self.nb:self.nb + m] = np.stack([log_times, t0, off[:, 0].astype(np.int64)], axis=1)
@@ -508,15 +699,23 @@ class _ImuSink:
         return True
 
     def arrays(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """``t_ns``, the angle and velocity increments (float64, or :class:`QuantizedArray` in
+        compact storage) and the block table, views of the preallocated arrays (their unused
+        tail was never written, so it is not resident)."""
         n = self.n
-        return self.t_ns[:n], self.dtheta[:n], self.dv[:n], self.blk[: self.nb]
+        t, th, dv = self.t_ns[:n], self.dtheta[:n], self.dv[:n]
+        if self.compact:
+            th, dv = QuantizedArray(th, self.q[0]), QuantizedArray(dv, self.q[1])
+        return t, th, dv, self.blk[: self.nb]
 
 
 class _Collector:
     """Gathers the messages of the channels asked for: JSON as raw bytes, /imu into arrays."""
 
-    def __init__(self, path: Path, topics, with_imu: bool, time_range: tuple[int, int] | None = None) -> None:
+    def __init__(self, path: Path, topics, with_imu: bool, time_range: tuple[int, int] | None = None,
+                 compact_imu: bool = False) -> None:
         self.path = path
+        self.compact_imu = compact_imu
         self.topics = None if topics is None else set(topics)
         # (lo, hi) MCAP log times (Unix ns) of the messages read: JSON in [lo, hi], /imu blocks
         # in [lo - IMU_RANGE_MARGIN_NS, hi] (a block's log time is its first sample's)
@@ -651,7 +850,7 @@ class _Collector:
         reads a part of the record: the whole file's counts are no guide, the arrays grow."""
         if self.imu is None:
             hints = (0, 0) if self.time_range is not None else (self.imu_blocks_hint, self.imu_samples_hint)
-            self.imu, self.imu_topic = _ImuSink(*hints), topic
+            self.imu, self.imu_topic = _ImuSink(*hints, compact=self.compact_imu), topic
         elif topic != self.imu_topic:
             raise LogError(f"{self.path}: IMU blocks on two topics ({self.imu_topic} and {topic}); "
                            f"read one of them with topics=[...]")
@@ -1195,7 +1394,8 @@ are 1 s) would lose the samples at the range's start."""
 
 
 def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool = True, *,
-             start_ns: int | None = None, time_range_s: tuple[float, float] | None = None) -> VoyageLog:
+             start_ns: int | None = None, time_range_s: tuple[float, float] | None = None,
+             compact_imu: bool = False) -> VoyageLog:
     """Read a voyage log, decoding only the topics asked for.
 
     With a summary (any complete MCAP file), the reader seeks by the chunk index and decompresses
@@ -1233,6 +1433,11 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         chunks that can hold them (by the chunk index; a file without one is read front to back).
         The start must be known from the metadata or ``start_ns`` (:class:`LogError` otherwise).
         This is how the fixed-lag smoother reads a month-long log window by window.
+    compact_imu : bool
+        Keep the ``/imu`` increments at the log's own precision: ``imu_dtheta_rad`` and
+        ``imu_dv_mps`` are then :class:`QuantizedArray` (int32 counts times the quantum, 12
+        bytes a sample instead of 24, read as the same float64 values). Blocks whose quanta
+        differ from the first block's are decoded to float64 as usual.
 
     Returns
     -------
@@ -1254,7 +1459,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
             raise LogError(f"{p}: time_range_s needs the voyage start, and the log's metadata has none "
                            f"(give start_ns)")
         rng_ns = (base + int(round(time_range_s[0] * 1e9)), base + int(round(time_range_s[1] * 1e9)))
-    col = _Collector(p, topics, with_imu, rng_ns)
+    col = _Collector(p, topics, with_imu, rng_ns, compact_imu)
     with open(p, "rb") as f:
         head = f.read(8)
         if head != _MAGIC:
@@ -1262,7 +1467,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         size = p.stat().st_size
         if not _read_indexed(f, size, col):
             note = col.summary_note
-            col = _Collector(p, topics, with_imu, rng_ns)
+            col = _Collector(p, topics, with_imu, rng_ns, compact_imu)
             _read_stream(f, size, col)
             if note:
                 col.warnings.append(f"{p}: {note}; the file was read front to back instead")
@@ -1312,7 +1517,8 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         if rng_ns is not None:  # the samples of blocks that begin before the range
             keep = (t > rng_ns[0] - start) & (t <= rng_ns[1] - start)
             if not keep.all():
-                t, th, dv = t[keep], th[keep], dv[keep]
+                t = t[keep]
+                th, dv = (th.take(keep), dv.take(keep)) if isinstance(th, QuantizedArray) else (th[keep], dv[keep])
         imu = (t, th, dv) if len(t) else (None, None, None)
     return VoyageLog(p, start, col.metadata, nav, fixes, *imu, json_recs, col.warnings, source, log_times)
 

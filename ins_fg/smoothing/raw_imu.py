@@ -34,7 +34,7 @@ from .. import frames, progress
 from ..alignment import gyrocompass
 from ..earth import OMEGA_IE_RADPS
 from ..ins import strapdown
-from ..io.mcap_log import VoyageLog
+from ..io.mcap_log import QuantizedArray, VoyageLog, imu_rows
 from ..modulation import table_track
 from ..rotations import exp_so3, log_so3, skew
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
@@ -173,7 +173,9 @@ def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
     t, th, dv = log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps
     if t is None or len(t) < 2:
         raise SmootherError(f"{log.path}: no /imu samples (need raw IMU increments to smooth)")
-    bad = ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
+    # the log's counts (QuantizedArray) are finite by construction
+    bad = np.zeros(len(t), bool) if isinstance(th, QuantizedArray) and isinstance(dv, QuantizedArray) else \
+        ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
     if bad.any():
         i = int(np.argmax(bad))
         raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
@@ -346,7 +348,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
         i0 = int(np.searchsorted(t, round(nav.t_s[0] * 1e9) + 1, side="right"))  # t is increasing: a view
         if len(t) - i0 < 2:
             raise SmootherError(f"{log.path}: no /imu samples after the first /ins/nav record")
-        t, th, dv = t[i0:], th[i0:], dv[i0:]
+        t, th, dv = t[i0:], imu_rows(th, i0, None), imu_rows(dv, i0, None)
         gaps = [dict(g, sample=g["sample"] - i0) for g in gaps if g["sample"] - i0 > 0]
     dt_nom = dt_nom_ns / 1e9
     warnings: list[str] = list(log.warnings)
@@ -359,15 +361,21 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
                                 f"its first node at {t0_ns / 1e9:.6f} s")
     grid_t0_ns = int(start["voyage_t0_ns"]) if start is not None else t0_ns
     n_samp = len(t)
-    # scale the sample after each gap to stand for the missing time too (reported, and inflated below)
-    dth, dvv = (th.astype(float, copy=True), dv.astype(float, copy=True)) if gaps else \
-        (np.asarray(th, float), np.asarray(dv, float))
-    sample_rep = np.ones(len(t), np.int64)
-    for g in gaps:
-        i = g["sample"]
-        fac = (t[i] - t[i - 1]) / dt_nom_ns
-        dth[i] *= fac
-        dvv[i] *= fac
+    # scale the sample after each gap to stand for the missing time too (reported, and inflated
+    # below). The log's counts (QuantizedArray) stay compact: the factors apply when read.
+    compact = isinstance(th, QuantizedArray) and isinstance(dv, QuantizedArray)
+    gap_at = np.array([g["sample"] for g in gaps], np.int64)
+    gap_fac = (t[gap_at] - t[gap_at - 1]) / dt_nom_ns if len(gap_at) else np.zeros(0)
+    if compact:
+        dth, dvv = (th.with_row_factors(gap_at, gap_fac), dv.with_row_factors(gap_at, gap_fac)) if gaps else (th, dv)
+    else:
+        dth, dvv = (th.astype(float, copy=True), dv.astype(float, copy=True)) if gaps else \
+            (np.asarray(th, float), np.asarray(dv, float))
+        for i, fac in zip(gap_at.tolist(), gap_fac.tolist()):
+            dth[i] *= fac
+            dvv[i] *= fac
+    sample_rep = np.ones(len(t), np.int32)
+    for i, fac in zip(gap_at.tolist(), gap_fac.tolist()):
         sample_rep[i] = max(int(round(fac)), 1)
     for g in gaps:
         warnings.append(f"/imu gap of {g['duration_s']:.3f} s after t = {g['t_s']:.3f} s: bridged by holding the "
@@ -393,29 +401,15 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
     if N < 2:
         raise SmootherError(f"{log.path}: the IMU record is too short to smooth")
 
-    # super-samples inside each node interval
-    M = max(1, int(round(1.0 / (cfg.supersample_hz * dt_nom))))
-    starts, ends, fac_of = [], [], []
-    for k in range(N - 1):
-        a, b = node_n[k], node_n[k + 1]
-        s = np.arange(a, b, M)
-        starts.append(s)
-        ends.append(np.minimum(s + M, b))
-        fac_of.append(np.full(len(s), k))
-    starts, ends, fac_of = np.concatenate(starts), np.concatenate(ends), np.concatenate(fac_of)
-    ss_th, ss_dv = fimu.supersample(dth, dvv, starts, ends)
-    t_begin = np.where(starts > 0, t[np.maximum(starts - 1, 0)], t0_ns)
-    ss_dt = (t[ends - 1] - t_begin) / 1e9
+    # super-samples inside each node interval, preintegrated factor range by factor range
     noise = fimu.ImuNoise(cfg.arw_deg_rth * DEG_PER_RTH, cfg.vrw_ug_rthz * UG_PER_RTHZ)
-    pre = fimu.preintegrate(ss_th, ss_dv, ss_dt, fac_of, N - 1, noise)
+    pre, mean_input = _preintegrate_ranges(dth, dvv, t, t0_ns, node_n, max(1, int(round(1.0 / (cfg.supersample_hz * dt_nom)))),
+                                           noise)
     for g in gaps:
         k = int(np.searchsorted(node_n, g["sample"], side="right") - 1)
         pre.inflate(k, cfg.gap_rate_sigma_dps * DEG, cfg.gap_accel_sigma_mps2, g["duration_s"])
         g["factor"] = k
     pre_whiten = np.linalg.inv(np.linalg.cholesky(pre.cov))
-    sums = np.zeros((N - 1, 6))
-    np.add.at(sums, fac_of, np.hstack([ss_dv, ss_th]))
-    mean_input = sums / pre.dt_s[:, None]
 
     acc_proc, gyr_proc = bias_processes(cfg)
     fix_first = None
@@ -479,6 +473,44 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
     return Prepared(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
                     prior, gaps, rejected, warnings, cfg, t, dth, dvv, dt_nom, n_thinned, pre_whiten, mean_input,
                     sf_prior, C_sb, h_ref_samples, sample_rep, start)
+
+
+PREINTEGRATE_SPAN = 1 << 20
+"""Raw samples :func:`prepare` super-samples and preintegrates at a time (whole node intervals)."""
+
+
+def _preintegrate_ranges(dth, dvv, t: NDArray, t0_ns: int, node_n: NDArray, M: int, noise: fimu.ImuNoise):
+    """Super-samples of ``M`` raw samples inside each node interval, preintegrated (one factor per
+    interval), a range of whole intervals of about :data:`PREINTEGRATE_SPAN` samples at a time, so
+    that neither a float64 copy of the record nor the super-samples of the whole voyage are held.
+    Returns the :class:`factors.earth_imu.Preintegrated` of the ``N - 1`` factors and their mean
+    input ``(N - 1, 6)``, ``[specific force (m/s^2), rate (rad/s)]`` (the super-samples' sums over
+    each interval's duration). Each factor's numbers do not depend on the ranges."""
+    N = len(node_n)
+    parts, sums = [], []
+    k0 = 0
+    while k0 < N - 1:
+        k1 = int(np.searchsorted(node_n, node_n[k0] + PREINTEGRATE_SPAN, side="right")) - 1
+        k1 = min(max(k1, k0 + 1), N - 1)
+        a_n, b_n = node_n[k0:k1], node_n[k0 + 1:k1 + 1]
+        cnt = (b_n - a_n + M - 1) // M  # super-samples per interval
+        fac_of = np.repeat(np.arange(k0, k1), cnt)
+        first = np.cumsum(cnt) - cnt
+        starts = np.repeat(a_n, cnt) + M * (np.arange(len(fac_of)) - np.repeat(first, cnt))
+        ends = np.minimum(starts + M, np.repeat(b_n, cnt))
+        ss_th, ss_dv = fimu.supersample(dth, dvv, starts, ends)
+        t_begin = np.where(starts > 0, t[np.maximum(starts - 1, 0)], t0_ns)
+        ss_dt = (t[ends - 1] - t_begin) / 1e9
+        bounds = np.searchsorted(fac_of, np.arange(k0, k1 + 1))
+        parts.append(fimu.preintegrate_span(ss_th, ss_dv, ss_dt, bounds, noise))
+        s = np.zeros((k1 - k0, 6))
+        np.add.at(s, fac_of - k0, np.hstack([ss_dv, ss_th]))
+        sums.append(s)
+        k0 = k1
+    pre = parts[0] if len(parts) == 1 else fimu.Preintegrated(
+        *[np.concatenate([getattr(q, f) for q in parts]) for f in ("dt_s", "dR", "dP_m", "dV_mps", "H_bias", "cov")],
+        parts[0].bias_hat)
+    return pre, np.concatenate(sums) / pre.dt_s[:, None]
 
 
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
