@@ -439,7 +439,6 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
     # log speed and heading: every sample, attached to its nearest node; the hull's motion between
     # the node and the sample comes from the forward filter's dead reckoning (offsets dC, dv)
     logm = headm = None
-    t_end_s = t / 1e9
     recs = log.json_topics.get("/log") if cfg.use_log else None
     if start is not None and not start["use_aux"]:
         recs = None  # a window keeps the voyage's state layout: no log in its first window, none at all
