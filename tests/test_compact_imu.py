@@ -11,7 +11,7 @@ import pytest
 from helpers import scenario
 
 from factors import earth_imu as fimu
-from ins_fg.io.mcap_log import LogWriter, QuantizedArray, encode_imu_block, read_log
+from ins_fg.io.mcap_log import LogWriter, QuantizedArray, encode_imu_block, iter_imu, read_log
 from ins_fg.simulate import simulate
 from ins_fg.smoother import INPUT_TOPICS, SmootherConfig, smooth
 from ins_fg.smoothing import raw_imu
@@ -61,6 +61,9 @@ def test_compact_read_gives_the_float_values_in_half_the_memory(voyage):
     cr = read_log(voyage, topics=["/imu"], time_range_s=(600.0, 1200.0), compact_imu=True)
     np.testing.assert_array_equal(cr.imu_t_ns, fr.imu_t_ns)
     np.testing.assert_array_equal(np.asarray(cr.imu_dv_mps), fr.imu_dv_mps)
+    spans = list(iter_imu(voyage, 700.0, compact_imu=True))
+    assert all(isinstance(s[1], QuantizedArray) for s in spans)
+    np.testing.assert_array_equal(np.concatenate([np.asarray(s[2]) for s in spans]), f.imu_dv_mps)
 
 
 def test_row_factors_scale_what_is_read():

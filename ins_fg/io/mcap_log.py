@@ -1524,13 +1524,14 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
 
 
 def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | None = None,
-             topic: str = "/imu") -> Iterator[tuple[NDArray, NDArray, NDArray]]:
+             topic: str = "/imu", compact_imu: bool = False) -> Iterator[tuple[NDArray, NDArray, NDArray]]:
     """The ``/imu`` samples of a log in spans of ``span_s`` seconds, ``(t_ns, dtheta_rad,
     dv_mps)`` per span (times since the voyage start), each read by :func:`read_log` with
     ``time_range_s`` (only the chunks of the span are decompressed), so a month-long record is
     never held whole. Spans cover ``(t0_s, t0_s + span_s]``, ... up to ``t1_s`` (default: the last
     message of the log, from its summary; without one, until a span holds no sample); an empty
-    span yields nothing."""
+    span yields nothing. ``compact_imu``: the increments as :class:`QuantizedArray` (see
+    :func:`read_log`)."""
     if not span_s > 0:
         raise ValueError(f"iter_imu: span_s must be > 0, got {span_s}")
     base = log_start_ns(path)
@@ -1540,7 +1541,7 @@ def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | N
     lo = t0_s
     while t1_s is None or lo < t1_s:
         hi = lo + span_s if t1_s is None else min(lo + span_s, t1_s)
-        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base)
+        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base, compact_imu=compact_imu)
         if part.imu_t_ns is not None:
             yield part.imu_t_ns, part.imu_dtheta_rad, part.imu_dv_mps
         elif t1_s is None and lo > t0_s:
