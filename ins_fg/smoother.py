@@ -100,7 +100,8 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
         if cfg.checkpoint_dir is not None:
             raise SmootherError("smoother.checkpoint_dir (--checkpoint) applies to a streamed fixed-lag smooth of a "
                                 "raw-IMU log given by its path")
-        if not isinstance(log, VoyageLog):
+        owned = not isinstance(log, VoyageLog)  # read here: the caller never sees it
+        if owned:
             # the /imu increments at the log's own precision (int32 counts): half the memory of float64
             log = read_log(log, topics=list(INPUT_TOPICS), compact_imu=True)
         t_read = time.perf_counter() - wall0
@@ -109,7 +110,7 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
         log, checks = check_log(log, imu=kind == "raw_imu")
         if kind != "raw_imu":  # the raw-IMU problem reports its own stages
             prog.report("solve")
-        sol = run(log, cfg, wall0, t_read)
+        sol = run(log, cfg, wall0, t_read, owned) if kind == "raw_imu" else run(log, cfg, wall0, t_read)
         add_log_checks(sol.summary, checks)
         ensure_status(sol.summary)
     return sol
@@ -175,7 +176,8 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
     return run, kind
 
 
-def _smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
-    """The raw-IMU problem, with the unset IMU noise taken from the log's scenario or the grade."""
+def _smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float, owned: bool = False) -> Solution:
+    """The raw-IMU problem, with the unset IMU noise taken from the log's scenario or the grade.
+    ``owned``: the log was read by this run (its raw record is dropped once no longer needed)."""
     cfg, noise_src = fill_imu_defaults(cfg, log)
-    return raw_imu.smooth_raw_imu(log, cfg, noise_src, wall0, read_s)
+    return raw_imu.smooth_raw_imu(log, cfg, noise_src, wall0, read_s, release_imu=owned)

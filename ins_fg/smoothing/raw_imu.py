@@ -166,6 +166,15 @@ class Prepared:
     h_ref_samples: NDArray | None = None  # (n,) depth-gauge height reference per sample, m
     sample_rep: NDArray | None = None     # (n,) nominal sample intervals each sample covers (> 1 after a gap)
     start: dict | None = None             # a fixed-lag window's start (:func:`prepare`), else None
+    record_totals: dict | None = None     # kept by :func:`release_record` once the raw record is dropped
+
+    def imu_totals(self) -> dict:
+        """The raw record's sample count and sums: ``{"n": int, "dv_mps": (3,), "dtheta_rad": (3,)}``
+        (m/s and rad; what :func:`release_record` keeps)."""
+        if self.record_totals is not None:
+            return self.record_totals
+        return {"n": len(self.imu_t_ns), "dv_mps": np.asarray(self.dv_mps.sum(axis=0), float),
+                "dtheta_rad": np.asarray(self.dth_rad.sum(axis=0), float)}
 
 
 def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
@@ -1360,7 +1369,18 @@ def solve_stages(prob: RawImuProblem, x: State, fix_gate: NDArray, cfg: Smoother
     return x
 
 
-def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: float, read_s: float = 0.0) -> Solution:
+def release_record(p: Prepared, log: VoyageLog) -> None:
+    """Drop the raw ``/imu`` record and its per-sample arrays from ``p`` and ``log`` (memory: a
+    batch smooth needs them only for preintegration and the initial guess), keeping what the
+    summary reports of them (:meth:`Prepared.imu_totals`)."""
+    p.record_totals = p.imu_totals()
+    p.dth_rad = p.dv_mps = p.imu_t_ns = None  # type: ignore[assignment]
+    p.h_ref_samples = p.sample_rep = None
+    log.imu_t_ns = log.imu_dtheta_rad = log.imu_dv_mps = None
+
+
+def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: float, read_s: float = 0.0,
+                   release_imu: bool = False) -> Solution:
     """Smooth a strapdown log's raw increments (``cfg.method``: ``"batch"`` or ``"fixed-lag"``).
 
     Parameters
@@ -1370,6 +1390,9 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     noise_src : str, where the IMU noise came from (for the summary).
     wall0 : float, ``time.perf_counter()`` at the start of the run (for ``runtime_s``).
     read_s : float, the time spent reading the log, s.
+    release_imu : bool, a batch smooth drops the raw ``/imu`` arrays of ``log`` (and its own)
+        once the initial guess is made (:func:`release_record`): for a log this run read itself,
+        whose caller never sees it.
 
     Returns
     -------
@@ -1387,6 +1410,8 @@ def smooth_raw_imu(log: VoyageLog, cfg: SmootherConfig, noise_src: str, wall0: f
     stats["initial_guess_s"] = time.perf_counter() - t_b
     if cfg.method == "fixed-lag":
         return _fixed_lag(prob, log, x, fix_gate, stats, noise_src, wall0)
+    if release_imu:
+        release_record(p, log)
     progress.report("solve")
     x = solve_stages(prob, x, fix_gate, cfg, stats)
     t_c = time.perf_counter()

@@ -307,7 +307,8 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
         meas["/depth"] = {"used": len(p.heightm["node"]), "rejected": 0}
     if p.fixes_thinned:
         meas["/fix"]["thinned"] = int(p.fixes_thinned)
-    meas["/imu"] = {"used": len(p.imu_t_ns), "rejected": 0, "gaps": len(p.gaps)}
+    totals = p.imu_totals()
+    meas["/imu"] = {"used": totals["n"], "rejected": 0, "gaps": len(p.gaps)}
     rejected.sort(key=lambda r: (r["t_s"], r["topic"]))
     fit = problem.fit_status(x, rej_mask)
 
@@ -319,7 +320,7 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
     params = {}
 
     T_rec = float(np.sum(p.pre.dt_s))
-    mean_input = {"accel": p.dv_mps.sum(axis=0) / T_rec, "gyro": p.dth_rad.sum(axis=0) / T_rec}
+    mean_input = {"accel": totals["dv_mps"] / T_rec, "gyro": totals["dtheta_rad"] / T_rec}
     sf_est = L.sf is not None
 
     def sf_truth(sensor: str, axis: int) -> float:
