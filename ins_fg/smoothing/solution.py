@@ -17,6 +17,7 @@ from .. import frames
 from ..io.mcap_log import VoyageLog
 from ..rotations import exp_so3
 from ..units import DEG, DEG_PER_H, MICRO_G, PPM
+from .chi_square import chi2_ppf
 
 
 @dataclass
@@ -234,7 +235,6 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
     """
     import json
 
-    from scipy.stats import chi2
 
     p, L, wts, cfg = problem.p, problem.L, problem.weights, problem.cfg
 
@@ -278,7 +278,7 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
                             ("log", "/log", p.logm["t_s"] if p.logm else np.zeros(0))):
         u = norms.get(kind, np.zeros(0))
         dof = 2 + p.fixes["use_v"] if kind == "fix" else np.ones(len(u))
-        thr = np.sqrt(chi2.ppf(cfg.reject_probability, dof)) if len(u) else np.zeros(0)
+        thr = np.sqrt(chi2_ppf(cfg.reject_probability, dof)) if len(u) else np.zeros(0)
         rej = u > thr
         gate = np.zeros(len(u), bool)
         if kind == "fix" and len(u):
@@ -288,7 +288,7 @@ def make_solution(problem, x, cov: NDArray, log: VoyageLog, stats: dict, noise_s
                 rejected.append({"topic": topic, "t_s": float(tt[i]),
                                  "reason": f"forward-filter test: horizontal innovation chi2 "
                                            f"{p.fixes['gate_chi2_h'][i]:.1f} exceeds "
-                                           f"{chi2.ppf(cfg.reject_probability, 2):.1f} (2 dof)"})
+                                           f"{chi2_ppf(cfg.reject_probability, 2):.1f} (2 dof)"})
         rej_mask[kind] = rej | gate
         for i in np.nonzero(rej)[0]:
             rejected.append({"topic": topic, "t_s": float(tt[i]),
