@@ -86,7 +86,22 @@ def normal_gravity_mps2(lat_rad: ArrayLike, height_m: ArrayLike = 0.0) -> NDArra
     height_m : float or array_like
         Height above the ellipsoid, m.
     """
-    s2 = np.sin(lat_rad) ** 2
+    return normal_gravity_from_sin2(np.sin(lat_rad) ** 2, height_m)
+
+
+@register_jitable
+def normal_gravity_from_sin2(sin2_lat: ArrayLike, height_m: ArrayLike = 0.0) -> NDArray:
+    """:func:`normal_gravity_mps2` of the squared sine of the geodetic latitude (for kernels that
+    carry the sine, not the angle), m/s^2.
+
+    Parameters
+    ----------
+    sin2_lat : float or array_like
+        ``sin(lat)**2``.
+    height_m : float or array_like
+        Height above the ellipsoid, m.
+    """
+    s2 = sin2_lat
     gamma0 = GAMMA_E_MPS2 * (1.0 + K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
     h = height_m
     return gamma0 * (1.0 - 2.0 / A_M * (1.0 + F + M_GEODETIC - 2.0 * F * s2) * h + 3.0 * h * h / (A_M * A_M))

@@ -34,6 +34,7 @@ from .. import frames, progress
 from ..alignment import gyrocompass
 from ..earth import OMEGA_IE_RADPS
 from ..ins import strapdown
+from ..ins.lean_strapdown import dead_reckon_kernel
 from ..io.mcap_log import VoyageLog
 from ..modulation import table_track
 from ..rotations import exp_so3, log_so3, skew
@@ -481,6 +482,10 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
                     sf_prior, C_sb, h_ref_samples, sample_rep, start)
 
 
+_NO_REP = np.zeros(0, np.int64)  # dead_reckon_kernel: every sample one nominal interval
+_NO_H = np.zeros(0)  # ... no height reference per sample
+
+
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
                  k0: int, k1: int, aids: tuple = (), state: NDArray | None = None, return_state: bool = False):
     """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
@@ -488,6 +493,9 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     states ``C, r, v`` of nodes ``k0 .. k1`` (numba kernel, no resets). For each aid dict in
     ``aids``, the offsets ``dC``, ``dv`` of its samples in this span from their nodes are filled
     in (in place).
+
+    The kernel is :func:`..ins.lean_strapdown.dead_reckon_kernel`: the mechanisation of
+    :func:`..ins.strapdown.run_kernel`, recording only the samples of the nodes and the aids.
 
     ``state``: the kernel state at node ``k0`` of an earlier call (``C0, r0, v0`` its node state),
     to continue that dead reckoning exactly (its sample history and height loop included); with
@@ -510,53 +518,46 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
         x0 = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
         return (C, r, v, x0) if return_state else (C, r, v)
     rep = p.sample_rep[a:b]
-    gap = bool((rep > 1).any())
+    rep = rep if bool((rep > 1).any()) else _NO_REP  # a sample that bridges a gap counts as that many
     dth, dvv = p.dth_rad[a:b], p.dv_mps[a:b]
-    h_ref = (p.h_ref_samples[a:b] if p.h_ref_samples is not None else np.zeros(b - a)) + aux0[L.hs]
-    if gap:
-        # a sample that bridges a gap is integrated as that many nominal samples
-        dth = np.repeat(dth / rep[:, None], rep, axis=0)
-        dvv = np.repeat(dvv / rep[:, None], rep, axis=0)
-        h_ref = np.repeat(h_ref, rep)
-    dth = dth - b6[3:6] * dt
-    dvv = dvv - b6[0:3] * dt
-    if L.sf is not None:
-        dvv = dvv / (1.0 + aux0[L.sf_a_cols])
-        dth = dth / (1.0 + aux0[L.sf_g_cols])
+    h_ref = p.h_ref_samples[a:b] if p.h_ref_samples is not None else _NO_H
+    sf6 = np.zeros(6) if L.sf is None else np.r_[aux0[L.sf_g_cols], aux0[L.sf_a_cols]]
     # the vertical channel is held to the height reference; without one (a land vehicle) it runs free
     gains = np.array(strapdown.HeightAiding().gains()) if len(p.heightm["node"]) else np.zeros(3)
     x = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
-    e3, e33 = np.zeros((0, 3)), np.zeros((0, 3, 3))
+    # the samples after which the state is wanted: the nodes', and the aids' in this span
+    aids = [aid for aid in aids if aid is not None]
+    sel = [(aid["sample"] >= a) & (aid["sample"] < b) & (aid["node"] >= k0) & (aid["node"] <= k1) for aid in aids]
+    node_rows = p.node_n[k0 + 1:k1 + 1] - 1 - a
+    want = np.unique(np.concatenate([node_rows] + [aid["sample"][m] - a for aid, m in zip(aids, sel)]))
+    Rw, Vw, Cw = np.empty((len(want), 3)), np.empty((len(want), 3)), np.empty((len(want), 3, 3))
+    b6 = np.ascontiguousarray(b6, float)
+    h_off = float(aux0[L.hs])
 
-    def run(lo, hi):
-        return strapdown.run_kernel(x, dth[lo:hi], dvv[lo:hi], dt, h_ref[lo:hi], gains, np.zeros(0, np.int64),
-                                    np.zeros(0), np.zeros(0), 1e30, 1, 1, e3, False, False, 0.0, 0.0,
-                                    np.zeros(0, np.int64), e3, e33, np.zeros(4))[1:4]
+    def run(lo: int, hi: int, w_lo: int, w_hi: int) -> None:
+        dead_reckon_kernel(x, dth[lo:hi], dvv[lo:hi], rep[lo:hi], b6, sf6, dt, h_ref[lo:hi], h_off, gains,
+                           want[w_lo:w_hi] - lo, Rw[w_lo:w_hi], Vw[w_lo:w_hi], Cw[w_lo:w_hi])
 
     # to node k1, then (for the aids attached to it) on past it; the kernel state at k1 in between
-    n_node = int(np.sum(rep[:b_node - a])) if gap else b_node - a
-    R, V, Cs = run(0, n_node)
+    n_node = b_node - a
+    w_node = int(np.searchsorted(want, n_node))
+    run(0, n_node, 0, w_node)
     x_node = x.copy()
-    if len(dth) > n_node:
-        R2, V2, C2 = run(n_node, len(dth))
-        R, V, Cs = np.concatenate([R, R2]), np.concatenate([V, V2]), np.concatenate([Cs, C2])
-    end_of = np.cumsum(rep) - 1 if gap else np.arange(b - a)
-    ii = end_of[p.node_n[k0 + 1:k1 + 1] - 1 - a]
-    C[1:], r[1:], v[1:] = Cs[ii], R[ii], V[ii]
-    for aid in aids:
-        if aid is None:
-            continue
-        m = (aid["sample"] >= a) & (aid["sample"] < b) & (aid["node"] >= k0) & (aid["node"] <= k1)
+    if b > b_node:
+        run(n_node, b - a, w_node, len(want))
+    ii = np.searchsorted(want, node_rows)
+    C[1:], r[1:], v[1:] = Cw[ii], Rw[ii], Vw[ii]
+    for aid, m in zip(aids, sel):
         if m.any():
-            q = end_of[aid["sample"][m] - a]
+            q = np.searchsorted(want, aid["sample"][m] - a)
             kn = aid["node"][m] - k0
-            aid["dC"][m] = np.swapaxes(C[kn], -1, -2) @ Cs[q]
+            aid["dC"][m] = np.swapaxes(C[kn], -1, -2) @ Cw[q]
             # the velocity change, split into the specific-force part (which turns with the node's
             # attitude) and gravity and Coriolis over the time to the node
             tau = (p.imu_t_ns[aid["sample"][m]] / 1e9 - p.node_t[aid["node"][m]])[:, None]
             w = (frames.gravity_ecef(r[kn]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[kn])) * tau
             aid["w"][m] = w
-            aid["u"][m] = np.einsum("nji,nj->ni", C[kn], V[q] - v[kn] - w)
+            aid["u"][m] = np.einsum("nji,nj->ni", C[kn], Vw[q] - v[kn] - w)
     return (C, r, v, x_node) if return_state else (C, r, v)
 
 
