@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -144,11 +145,20 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
 
 
 # ----------------------------------------------------------------------------- /imu
+def _run_bounds(mask: NDArray) -> tuple[NDArray, NDArray]:
+    """Starts and ends (exclusive) of the runs of True in a boolean array, as two int64 arrays."""
+    m = np.asarray(mask, bool)
+    if len(m) == 0 or not m.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    edges = np.flatnonzero(m[1:] != m[:-1]) + 1
+    bounds = np.concatenate([[0] if m[0] else [], edges, [len(m)] if m[-1] else []]).astype(np.int64)
+    return bounds[0::2], bounds[1::2]
+
+
 def _runs(mask: NDArray) -> list[tuple[int, int]]:
     """Start and end (exclusive) of every run of True in a boolean array."""
-    m = np.r_[False, np.asarray(mask, bool), False].astype(np.int8)
-    d = np.diff(m)
-    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist()))
+    a, b = _run_bounds(mask)
+    return list(zip(a.tolist(), b.tolist()))
 
 
 def _long_runs(mask: NDArray, min_len: int) -> NDArray:
@@ -160,19 +170,43 @@ def _long_runs(mask: NDArray, min_len: int) -> NDArray:
     return out
 
 
+def _frozen(kept: list, q: list, flat: NDArray) -> NDArray:
+    """The frozen samples (positions in ``kept``'s arrays): within each run of ``flat`` whose
+    run, with the sample before it, is :data:`FROZEN_MIN_SAMPLES` long or longer, and in which
+    every channel of ``kept`` stays within 1.5 counts (``q``) of that sample before (the last good
+    output), the run's samples. Vectorised over the runs."""
+    out = np.zeros(len(flat), bool)
+    a, b = _run_bounds(flat)
+    long = b - a + 1 >= FROZEN_MIN_SAMPLES
+    a, b = a[long], b[long]
+    if len(a) == 0:
+        return out
+    lens = b - a
+    first = np.cumsum(lens) - lens  # where each run starts in the concatenation of the runs
+    idx = np.arange(int(lens.sum())) + np.repeat(a - first, lens)  # every sample of every run
+    ref = np.repeat(a - 1, lens)  # ... and the sample before its run
+    ok = np.ones(len(idx), bool)
+    for c, qc in zip(kept, q):
+        ok &= np.abs(c[idx] - c[ref]) <= 1.5 * qc
+    run_ok = np.logical_and.reduceat(ok, first)
+    out[idx[np.repeat(run_ok, lens)]] = True
+    return out
+
+
 def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel_range_mps2) -> dict:
     """The /imu checks, channel by channel (no (n, 6) copies: a month-long record is large)."""
     t = np.asarray(log.imu_t_ns, np.int64)
-    th, dv = np.asarray(log.imu_dtheta_rad, float), np.asarray(log.imu_dv_mps, float)
+    th, dv = np.asarray(log.imu_dtheta_rad), np.asarray(log.imu_dv_mps)  # float64 or float32, as stored
+    if th.dtype.kind != "f" or dv.dtype.kind != "f":
+        th, dv = th.astype(float), dv.astype(float)
     n = len(t)
     cols = [th[:, 0], th[:, 1], th[:, 2], dv[:, 0], dv[:, 1], dv[:, 2]]
     q = [Q_DTHETA_RAD] * 3 + [Q_DV_MPS] * 3
-    d = np.diff(t)
 
     # duplicates: a later sample with the time and the increments of an earlier one (a block
     # written twice); two different samples for one time are refused below, with the order
     dup = np.zeros(n, bool)
-    if not (d > 0).all():
+    if _first_not_increasing(t) >= 0:
         order = np.lexsort((np.arange(n), t))
         same_t = np.r_[False, np.diff(t[order]) == 0]
         if same_t.any():
@@ -188,13 +222,12 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
 
     # time must go forward
     keep = ~dup
-    ik = np.nonzero(keep)[0] if dup.any() else np.arange(n)
-    tk = t[ik]
-    dk = np.diff(tk) if dup.any() else d
-    back = np.nonzero(dk <= 0)[0]
-    if len(back):
-        j = int(back[0]) + 1
-        a, b = int(ik[j - 1]), int(ik[j])
+    any_dup = bool(dup.any())
+    ik = np.nonzero(keep)[0] if any_dup else None  # None: every sample (no index array)
+    tk = t[ik] if any_dup else t
+    j = _first_not_increasing(tk) + 1
+    if j > 0:
+        a, b = (int(ik[j - 1]), int(ik[j])) if any_dup else (j - 1, j)
         if tk[j] == tk[j - 1]:
             raise LogError(f"{log.path}: /imu sample {b} at t = {tk[j] / 1e9:.6f} s has the time of sample {a} "
                            f"but other increments: two samples for one time")
@@ -202,15 +235,21 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                        f"{a} at t = {tk[j - 1] / 1e9:.6f} s ({(tk[j] - tk[j - 1]) / 1e9:+.6f} s)")
 
     # clock steps: a gap of a whole number of seconds
-    dt_nom = int(np.median(_sub(dk))) if len(dk) else 0
-    if len(dk):
-        extra = dk - dt_nom
-        cand = np.nonzero(extra >= CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)[0]
+    nk = len(tk) - 1
+    if nk > 0:
+        st = max(1, nk // 200_000)  # the intervals _sub would take, without the array of them all
+        dt_nom = int(np.median(tk[1::st][:len(range(0, nk, st))] - tk[0:nk:st]))
+    else:
+        dt_nom = 0
+    if nk > 0:
+        cand = _steps_at_least(tk, dt_nom, CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)
+        extra = np.zeros(nk, np.int64)
+        extra[cand] = tk[cand + 1] - tk[cand] - dt_nom
         whole = np.round(extra[cand] / 1e9)
         for j, w in zip(cand.tolist(), whole.tolist()):
             if w < CLOCK_STEP_MIN_S or abs(extra[j] - w * 1e9) > 0.5 * dt_nom:
                 continue
-            i = int(ik[j + 1])
+            i = int(ik[j + 1]) if any_dup else j + 1
             counts["imu_clock_steps"] += 1
             events.append({"topic": "/imu", "reason": "clock step", "index": i, "t_s": float(tk[j + 1] / 1e9),
                            "step_s": float(extra[j] / 1e9),
@@ -218,11 +257,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                                       f"t = {tk[j + 1] / 1e9:.6f} s (a leap second or a logger clock reset?); "
                                       f"kept as a gap"})
 
-    total = cols[0] + cols[1]  # NaN and Inf carry into the sum (column by column: a row-wise
-    for c in cols[2:]:         # reduction over six values is slow in numpy)
-        total += c
-    nonfinite = ~np.isfinite(total)
-    del total
+    nonfinite = _nonfinite_rows(th, dv)
     nonfinite &= keep
     _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t)
     counts["imu_nonfinite"] = int(nonfinite.sum())
@@ -233,22 +268,19 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     # output, its repeats (all within one count of it) are frozen. Runs are sought on the
     # liveliest channel, then checked on all six.
     frozen = np.zeros(n, bool)
-    every = keep.all()
-    ik = np.arange(n) if every else np.nonzero(keep)[0]
-    if len(ik) > 2:
+    every = bool(keep.all())
+    ik = None if every else np.nonzero(keep)[0]
+    if (n if every else len(ik)) > 2:
         kept = cols if every else [c[ik] for c in cols]
         lively = [float(np.median(np.abs(np.diff(_sub(c))))) / qc for c, qc in zip(kept, q)]
         L = int(np.argmax(lively))
         if lively[L] > ALIVE_MIN_COUNTS:
-            step_l = np.diff(kept[L])
-            np.abs(step_l, out=step_l)
-            flat = np.r_[False, step_l <= 1.5 * q[L]]
-            del step_l
-            for a, b in _runs(flat):
-                if b - a + 1 < FROZEN_MIN_SAMPLES:
-                    continue
-                if all((np.abs(c[a:b] - c[a - 1]) <= 1.5 * qc).all() for c, qc in zip(kept, q)):
-                    frozen[ik[a:b]] = True
+            flat = _flat_steps(kept[L], 1.5 * q[L])
+            fz = _frozen(kept, q, flat)
+            if every:
+                frozen = fz
+            else:
+                frozen[ik[fz]] = True
         del kept
     _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t)
     keep &= ~frozen
@@ -272,6 +304,59 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     if keep.all():
         return {}
     return {"imu_t_ns": t[keep], "imu_dtheta_rad": th[keep], "imu_dv_mps": dv[keep]}
+
+
+@numba.njit(cache=True)
+def _first_not_increasing(t):
+    """The first ``j`` with ``t[j + 1] <= t[j]``, or -1."""
+    for j in range(len(t) - 1):
+        if t[j + 1] <= t[j]:
+            return j
+    return -1
+
+
+@numba.njit(cache=True)
+def _steps_at_least(t, dt_nom, min_extra):
+    """The ``j`` (int64) with ``t[j + 1] - t[j] - dt_nom >= min_extra``."""
+    n = 0
+    for j in range(len(t) - 1):
+        if t[j + 1] - t[j] - dt_nom >= min_extra:
+            n += 1
+    out = np.empty(n, np.int64)
+    n = 0
+    for j in range(len(t) - 1):
+        if t[j + 1] - t[j] - dt_nom >= min_extra:
+            out[n] = j
+            n += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _nonfinite_rows(th, dv):
+    """Per sample: is the sum of its six increments (in the arrays' dtype, in channel order) not
+    finite (a NaN or an Inf in any channel, or an overflow)."""
+    n = th.shape[0]
+    out = np.empty(n, np.bool_)
+    for i in range(n):
+        s = th[i, 0] + th[i, 1]
+        s = s + th[i, 2]
+        s = s + dv[i, 0]
+        s = s + dv[i, 1]
+        s = s + dv[i, 2]
+        out[i] = not np.isfinite(s)
+    return out
+
+
+@numba.njit(cache=True)
+def _flat_steps(c, tol):
+    """Per sample: is it within ``tol`` of the sample before (False for the first)."""
+    n = len(c)
+    out = np.empty(n, np.bool_)
+    if n:
+        out[0] = False
+    for i in range(1, n):
+        out[i] = abs(c[i] - c[i - 1]) <= tol
+    return out
 
 
 def _sub(x: NDArray, m: int = 200_000) -> NDArray:
