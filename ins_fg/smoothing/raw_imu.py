@@ -22,6 +22,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -37,7 +38,7 @@ from ..ins import strapdown
 from ..ins.lean_strapdown import dead_reckon_kernel
 from ..io.mcap_log import VoyageLog
 from ..modulation import table_track
-from ..rotations import exp_so3, log_so3, skew
+from ..rotations import exp_so3, log_so3
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
 from . import aiding, solver
 from .config import SmootherConfig, SmootherError
@@ -301,13 +302,16 @@ def aid_attitude(p: Prepared, x, aid: dict, m: NDArray):
     ``dv_dth`` (n, 3, 3), the velocity's Jacobian with respect to the node's attitude: the
     velocity change to the measurement is ``C_node u + w`` (specific force resolved at the node,
     plus gravity and Coriolis), so a tilt of the node turns it."""
-    k = aid["node"][m]
-    M = aid["dC"][m]
+    i = np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m)  # gather once, not mask each array
+    k = aid["node"][i]
+    M = aid["dC"][i]
     if aid["C_sb"] is not None:
-        M = M @ aid["C_sb"][m]
+        M = M @ aid["C_sb"][i]
     Ck = x.C[k]
-    u = aid["u"][m]
-    return Ck @ M, x.v[k] + np.einsum("nij,nj->ni", Ck, u) + aid["w"][m], M, -Ck @ skew(u)
+    u = aid["u"][i]
+    Cu = np.einsum("nij,nj->ni", Ck, u)
+    # -C [u]x, row by row: row r of C [u]x is C[r] x u
+    return Ck @ M, x.v[k] + Cu + aid["w"][i], M, -np.cross(Ck, u[:, None, :])
 
 
 def check_ins_kind(log: VoyageLog) -> None:
@@ -487,7 +491,8 @@ _NO_H = np.zeros(0)  # ... no height reference per sample
 
 
 def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b6: NDArray, aux0: NDArray,
-                 k0: int, k1: int, aids: tuple = (), state: NDArray | None = None, return_state: bool = False):
+                 k0: int, k1: int, aids: tuple = (), state: NDArray | None = None, return_state: bool = False,
+                 aid_index: list | None = None):
     """Strapdown dead reckoning from node ``k0`` to node ``k1`` with the IMU errors ``b6``
     ([accel, gyro] bias, m/s^2 and rad/s) and the scale factors in ``aux0`` removed: the node
     states ``C, r, v`` of nodes ``k0 .. k1`` (numba kernel, no resets). For each aid dict in
@@ -499,15 +504,21 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
 
     ``state``: the kernel state at node ``k0`` of an earlier call (``C0, r0, v0`` its node state),
     to continue that dead reckoning exactly (its sample history and height loop included); with
-    ``return_state`` the kernel state at node ``k1`` is returned as a fourth value."""
+    ``return_state`` the kernel state at node ``k1`` is returned as a fourth value. ``aid_index``:
+    :func:`_aid_index` of each of ``aids`` (made here when not given)."""
     a, b_node = int(p.node_n[k0]), int(p.node_n[k1])
+    N = len(p.node_t)
+    if aid_index is None:
+        aid_index = [_aid_index(aid, N) for aid in aids]
+    # the aids of nodes k0 .. k1 (indices into each aid's arrays)
+    idx = [ix[0][ix[1][k0]:ix[1][k1 + 1]] for aid, ix in zip(aids, aid_index) if aid is not None]
+    aids = [aid for aid in aids if aid is not None]
     # run on past the last node far enough to reach the aids attached to it
     b = b_node
-    for aid in aids:
-        if aid is not None:
-            m = aid["node"] == k1
-            if m.any():
-                b = max(b, int(aid["sample"][m].max()) + 1)
+    for aid, ix in zip(aids, idx):
+        at_last = ix[aid["node"][ix] == k1]
+        if len(at_last):
+            b = max(b, int(aid["sample"][at_last].max()) + 1)
     dt = p.dt_nom_s
     C = np.empty((k1 - k0 + 1, 3, 3))
     r = np.empty((k1 - k0 + 1, 3))
@@ -526,8 +537,7 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     gains = np.array(strapdown.HeightAiding().gains()) if len(p.heightm["node"]) else np.zeros(3)
     x = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
     # the samples after which the state is wanted: the nodes', and the aids' in this span
-    aids = [aid for aid in aids if aid is not None]
-    sel = [(aid["sample"] >= a) & (aid["sample"] < b) & (aid["node"] >= k0) & (aid["node"] <= k1) for aid in aids]
+    sel = [ix[(aid["sample"][ix] >= a) & (aid["sample"][ix] < b)] for aid, ix in zip(aids, idx)]
     node_rows = p.node_n[k0 + 1:k1 + 1] - 1 - a
     want = np.unique(np.concatenate([node_rows] + [aid["sample"][m] - a for aid, m in zip(aids, sel)]))
     Rw, Vw, Cw = np.empty((len(want), 3)), np.empty((len(want), 3)), np.empty((len(want), 3, 3))
@@ -548,7 +558,7 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
     ii = np.searchsorted(want, node_rows)
     C[1:], r[1:], v[1:] = Cw[ii], Rw[ii], Vw[ii]
     for aid, m in zip(aids, sel):
-        if m.any():
+        if len(m):
             q = np.searchsorted(want, aid["sample"][m] - a)
             kn = aid["node"][m] - k0
             aid["dC"][m] = np.swapaxes(C[kn], -1, -2) @ Cw[q]
@@ -577,6 +587,114 @@ def segment_ends(p: Prepared, min_s: float, max_s: float) -> NDArray:
     j = np.searchsorted(fix_nodes, np.maximum(k_min, np.arange(N) + 1))
     nxt = np.where(j < len(fix_nodes), fix_nodes[np.minimum(j, len(fix_nodes) - 1)], N - 1)
     return np.minimum(nxt, k_max)
+
+
+_FILTER_DONE, _FILTER_ITERATE, _FILTER_FIX, _FILTER_RESTART = 0, 1, 2, 3
+"""What :func:`_filter_nodes` stopped at: the last node asked for done; an aid update that moved
+the attitude too far for one iteration; a node with a fix; the attitude limit (restart)."""
+
+
+def _aid_index(aid: dict | None, N: int) -> tuple[NDArray, NDArray] | None:
+    """The aids of every node: ``(order, start)``, the aids of node ``k`` being
+    ``order[start[k]:start[k + 1]]`` (in their own order)."""
+    if aid is None:
+        return None
+    order = np.argsort(aid["node"], kind="stable")
+    return order, np.searchsorted(aid["node"][order], np.arange(N + 1))
+
+
+def _aid_rows(blocks: list, first: int, a: int, last: int, s: NDArray, k0: int):
+    """The measurement rows of nodes ``first .. last`` (``blocks``: ``(node (n,), A (n, rows, D),
+    b (n, rows))`` each), scaled by ``s`` and ordered by node (then block, then measurement):
+    ``(a - k0, ptr, H, b)``, the rows of segment node ``j`` (node ``k0 + j``, from ``a`` on) being
+    ``ptr[j - a + k0] .. ptr[j - a + k0 + 1]``."""
+    D = len(s)
+    Hs, bs, ns = [np.zeros((0, D))], [np.zeros(0)], [np.zeros(0, np.int64)]
+    for node, A, b in blocks:
+        m = node >= first
+        if m.any():
+            rows = A.shape[1]
+            Hs.append((A[m] * s[None, None, :]).reshape(-1, D))
+            bs.append(b[m].reshape(-1))
+            ns.append(np.repeat(node[m], rows))
+    node = np.concatenate(ns)
+    order = np.argsort(node, kind="stable")
+    ptr = np.searchsorted(node[order], np.arange(a, last + 2)).astype(np.int64)
+    return a - k0, ptr, np.ascontiguousarray(np.concatenate(Hs)[order]), np.concatenate(bs)[order]
+
+
+@numba.njit(cache=True)
+def _inverse(A, nb):
+    """``inv(A)``; quicker where ``A`` is block diagonal, a full ``nb x nb`` block then a
+    diagonal (the between factor's ``A_j``: the IMU factor's rows, then the bias and auxiliary
+    random walks)."""
+    D = A.shape[0]
+    for r in range(D):
+        for c in range(D):
+            if r != c and (r >= nb or c >= nb) and A[r, c] != 0.0:
+                return np.ascontiguousarray(np.linalg.inv(A))
+    out = np.zeros((D, D))
+    out[:nb, :nb] = np.linalg.inv(A[:nb, :nb].copy())
+    for r in range(nb, D):
+        out[r, r] = 1.0 / A[r, r]
+    return out
+
+
+@numba.njit(cache=True)
+def _filter_nodes(j, j_last, dx, P, Ai, Aj, bb, j_first, ptr, H, b, has_fix, est, att_lim, s0, n):
+    """The forward filter (:func:`forward_filter`) through segment nodes ``j .. j_last``:
+    prediction, then one update with the node's aid rows ``H dx + b`` (row pointer ``ptr`` from
+    node ``j_first``). ``dx``, ``P`` are updated in place and the estimates put in ``est``.
+
+    Returns ``(j, code)``: ``(j_last + 1, _FILTER_DONE)``; or ``(j, _FILTER_ITERATE)`` with ``dx``,
+    ``P`` the prediction at ``j`` (its update moved the attitude by 1e-4 rad or more: the caller
+    iterates it with relinearised rows); ``(j, _FILTER_FIX)`` after node ``j``'s aid update (the
+    caller tests and applies its fix); ``(j, _FILTER_RESTART)``, the attitude estimate at node
+    ``j`` beyond ``att_lim`` (squared, scaled)."""
+    D = dx.shape[0]
+    x = dx.copy()
+    Pc = P.copy()
+    while j <= j_last:
+        if j > 0:
+            Ainv = _inverse(Aj[j - 1], 9)
+            x = -(Ainv @ (Ai[j - 1] @ x + bb[j - 1]))
+            T = Ainv @ Ai[j - 1]
+            Pc = (T @ Pc) @ T.T + Ainv @ Ainv.T
+        r0, r1 = ptr[j - j_first], ptr[j - j_first + 1]
+        if r1 > r0:
+            Hh = H[r0:r1]
+            nu = -(b[r0:r1] + Hh @ x)
+            HP = Hh @ Pc
+            S = HP @ Hh.T + np.eye(r1 - r0)
+            K = np.linalg.solve(S, HP).T.copy()
+            dxk = K @ nu
+            moved = 0.0
+            for c in range(3):
+                moved = max(moved, abs(dxk[c]))
+            if moved * s0 >= 1e-4 and FILTER_IEKF_ITERATIONS > 1:
+                dx[:] = x
+                P[:, :] = Pc
+                return j, _FILTER_ITERATE
+            x = x + dxk
+            IKH = np.eye(D) - K @ Hh
+            Pc = IKH @ Pc @ IKH.T + K @ K.T
+        if has_fix[j]:
+            dx[:] = x
+            P[:, :] = Pc
+            return j, _FILTER_FIX
+        est[j] = x
+        if 0 < j < n - 1:
+            a = 0.0
+            for c in range(3):
+                a = max(a, abs(x[c]))
+            if a * a > att_lim:
+                dx[:] = x
+                P[:, :] = Pc
+                return j, _FILTER_RESTART
+        j += 1
+    dx[:] = x
+    P[:, :] = Pc
+    return j, _FILTER_DONE
 
 
 def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
@@ -631,6 +749,56 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     att_lim = (FILTER_RELINEARISE_ATT_RAD / s[0]) ** 2
     k0, seg = 0, 0
     fix_node_set = np.unique(fx["node"]) if nf else np.zeros(0, int)
+    aid_index = [_aid_index(aid, N) for aid in (p.headm, p.logm)]
+
+    def _fix_update(dx: NDArray, P: NDArray, H: NDArray, bb: NDArray, fi: int):
+        """Test fix ``fi`` (whitened rows ``H dx + bb``) against the filter, and update with the
+        rows that pass: ``(dx, P)`` after it."""
+        nonlocal streak, streak_v
+        nu = -(bb + H @ dx)
+        S = H @ P @ H.T + np.eye(3)
+        # rows 0, 1 are the horizontal residual alone (lower-triangular whitening)
+        ch = float(nu[:2] @ np.linalg.solve(S[:2, :2], nu[:2]))
+        cv = float(nu[2] ** 2 / S[2, 2])
+        c2h[fi], c2v[fi] = ch, cv
+        ok_h[fi] = ch <= thr_h
+        if not ok_h[fi]:
+            streak += 1
+            if streak >= 2:
+                # two fixes in a row refuse the filter: the filter, not the fixes, is
+                # wrong. Inflate its covariance until this fix fits, and go on from it.
+                P = P * (ch / thr_h)
+                S = H @ P @ H.T + np.eye(3)
+                ok_h[fi] = True
+                reinit.append(fi)
+        else:
+            streak = 0
+        if cfg.coarse_gate_m:
+            Lc = np.linalg.cholesky(fmeas.ENU_TO_NED @ fx["cov"][fi] @ fmeas.ENU_TO_NED)
+            ok_h[fi] &= float(np.hypot(*(Lc @ nu)[:2])) <= cfg.coarse_gate_m
+        ok_v[fi] = cv <= thr_v and bool(fx["use_v"][fi])
+        if fx["use_v"][fi] and ok_h[fi]:
+            if not ok_v[fi]:
+                streak_v += 1
+                if streak_v >= 2:
+                    # the same for the vertical channel: without a height reference (a land
+                    # vehicle) nothing else would ever bring it back to the fixes
+                    P = P * (cv / thr_v)
+                    ok_v[fi] = True
+                    reinit_v.append(fi)
+            else:
+                streak_v = 0
+        rows = np.nonzero([ok_h[fi], ok_h[fi], ok_h[fi] and ok_v[fi]])[0]
+        if len(rows) == 0:
+            return dx, P
+        Hm, bm = H[rows], bb[rows]
+        nu = -(bm + Hm @ dx)
+        S = Hm @ P @ Hm.T + np.eye(len(rows))
+        K = np.linalg.solve(S, Hm @ P).T
+        dx = dx + K @ nu
+        IKH = np.eye(D) - K @ Hm
+        return dx, IKH @ P @ IKH.T + K @ K.T
+
     while k0 < N - 1:
         k1 = int(ends[k0])
         b6 = L.H_b @ zk
@@ -642,128 +810,107 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
                    np.repeat(auxk[None], n, 0))
         xs.C[0], xs.r[0], xs.v[0] = Ck, rk, vk
         between = (np.empty((n - 1, D, D)), np.empty((n - 1, D, D)), np.empty((n - 1, D)))
-        meas: dict[int, list] = {}
+        fix_meas: dict[int, list] = {}  # node -> [(H, b, fix index)], scaled coordinates
+        has_fix = np.zeros(n, bool)
+        aid_rows: list = []  # per chunk: (first node of the segment it holds rows of, row pointer, H, b)
         cuts = fix_node_set[(fix_node_set > k0) & (fix_node_set < k1)]
         chunk_ends = list(np.r_[cuts, k1].astype(int))
         kstate = None
 
         def build(a: int, b: int) -> None:
-            """Dead-reckon nodes ``a .. b`` of the segment on from node ``a`` and linearise their rows."""
+            """Dead-reckon nodes ``a .. b`` of the segment on from node ``a`` and linearise their
+            rows: the between factors, and the measurement rows of nodes ``a + 1 .. b`` (and of
+            ``a`` at the start of the voyage; else node ``a``'s were used at the end of the previous
+            segment or chunk), the aids' in node order (:func:`_aid_rows`), the fixes' apart."""
             nonlocal kstate
             ja, jb = a - k0, b - k0
             Cs, rs, vs, kstate = dead_reckon(p, L, xs.C[ja], xs.r[ja], xs.v[ja], b6, auxk, a, b, (p.headm, p.logm),
-                                             state=kstate, return_state=True)
+                                             state=kstate, return_state=True, aid_index=aid_index)
             xs.C[ja:jb + 1], xs.r[ja:jb + 1], xs.v[ja:jb + 1] = Cs, rs, vs
             blocks = residual_blocks(p, L, xs.sub(ja, jb + 1), ones["fix"], ones["head"], ones["log"], all_fix, a,
                                      b + 1, bhi=b, xoff=a, with_prior=False)
-            fix_rows = np.nonzero((fx["node"] >= a) & (fx["node"] <= b))[0] if nf else np.zeros(0, int)
+            first = a if (seg == 0 and a == k0) else a + 1
+            aid_blocks = []
             for kind, keys, As, bb in blocks:
                 if kind == "between":
                     between[0][ja:jb] = As[0] * s[None, None, :]
                     between[1][ja:jb] = As[1] * s[None, None, :]
                     between[2][ja:jb] = bb
-                    continue
-                for q in range(len(keys)):
-                    kk = int(keys[q, 0])
-                    if kk == a and (seg > 0 or a > k0):
-                        continue  # used at the end of the previous segment or chunk
-                    fi = int(fix_rows[q]) if kind == "fix" else -1
-                    meas.setdefault(kk, []).append((kind, As[0][q] * s[None, :], bb[q], fi))
+                elif kind == "fix":
+                    fix_rows = np.nonzero((fx["node"] >= a) & (fx["node"] <= b))[0]
+                    for q in range(len(keys)):
+                        kk = int(keys[q, 0])
+                        if kk >= first:
+                            fix_meas.setdefault(kk, []).append((As[0][q] * s[None, :], bb[q], int(fix_rows[q])))
+                            has_fix[kk - k0] = True
+                else:
+                    aid_blocks.append((keys[:, 0], As[0], bb))
+            aid_rows.append(_aid_rows(aid_blocks, first, a, b, s, k0))
+
+        def iterated_update(j: int, k: int, dx_pred: NDArray, P_pred: NDArray):
+            """The aids of node ``k`` (segment node ``j``) as one iterated update from the
+            prediction, relinearised at the corrected state while the attitude correction is large
+            (a start after a gap is degrees off)."""
+            j_first, ptr, Hs, bs = aid_rows[-1]
+            H, bb = Hs[ptr[j - j_first]:ptr[j - j_first + 1]], bs[ptr[j - j_first]:ptr[j - j_first + 1]]
+            dx = dx_pred
+            for it in range(FILTER_IEKF_ITERATIONS):
+                nu = -(bb + H @ (dx_pred - dx)) if it else -(bb + H @ dx_pred)
+                S = H @ P_pred @ H.T + np.eye(len(bb))
+                K = np.linalg.solve(S, H @ P_pred).T
+                dx_new = dx_pred + K @ nu
+                moved = float(np.max(np.abs((dx_new - dx)[0:3])) * s[0])
+                dx = dx_new
+                if moved < 1e-4 or it == FILTER_IEKF_ITERATIONS - 1:
+                    break
+                xn = xs.sub(j, j + 1).retract((dx * s)[None], L)
+                blk = residual_blocks(p, L, xn, ones["fix"], ones["head"], ones["log"], all_fix, k, k + 1,
+                                      bhi=k, xoff=k, with_prior=False)
+                rows = [(As[0][q] * s[None, :], bq[q]) for kind, keys, As, bq in blk if kind != "fix"
+                        for q in range(len(keys))]
+                H = np.vstack([r_[0] for r_ in rows])
+                bb = np.concatenate([r_[1] for r_ in rows])
+            IKH = np.eye(D) - K @ H
+            return dx, IKH @ P_pred @ IKH.T + K @ K.T
 
         built = int(chunk_ends.pop(0))
         build(k0, built)
         dx = np.zeros(D)
-        P = Pk
+        P = np.array(Pk, float, order="C")
         est = np.zeros((n, D))
-        for j in range(n):
+        j = 0
+        restart = False
+        while j < n:
             k = k0 + j
             if k > built:
                 b_end = int(chunk_ends.pop(0))
                 build(built, b_end)
                 built = b_end
-            if j > 0:
-                Ai, Aj, bb = between[0][j - 1], between[1][j - 1], between[2][j - 1]
-                Ainv = np.linalg.inv(Aj)
-                dx = -Ainv @ (Ai @ dx + bb)
-                T = Ainv @ Ai
-                P = T @ P @ T.T + Ainv @ Ainv.T
-            node_meas = meas.get(k, [])
-            aids = [m for m in node_meas if m[0] != "fix"]
-            if aids:
-                # the aids at this node, as one iterated update (relinearised at the corrected
-                # state while the attitude correction is large: a start after a gap is degrees off)
-                dx_pred, P_pred = dx, P
-                H = np.vstack([m[1] for m in aids])
-                bb = np.concatenate([m[2] for m in aids])
-                for it in range(FILTER_IEKF_ITERATIONS):
-                    nu = -(bb + H @ (dx_pred - dx)) if it else -(bb + H @ dx_pred)
-                    S = H @ P_pred @ H.T + np.eye(len(bb))
-                    K = np.linalg.solve(S, H @ P_pred).T
-                    dx_new = dx_pred + K @ nu
-                    moved = float(np.max(np.abs((dx_new - dx)[0:3])) * s[0])
-                    dx = dx_new
-                    if moved < 1e-4 or it == FILTER_IEKF_ITERATIONS - 1:
-                        break
-                    xn = xs.sub(j, j + 1).retract((dx * s)[None], L)
-                    blk = residual_blocks(p, L, xn, ones["fix"], ones["head"], ones["log"], all_fix, k, k + 1,
-                                          bhi=k, xoff=k, with_prior=False)
-                    rows = [(As[0][q] * s[None, :], bq[q]) for kind, keys, As, bq in blk if kind != "fix"
-                            for q in range(len(keys))]
-                    H = np.vstack([r_[0] for r_ in rows])
-                    bb = np.concatenate([r_[1] for r_ in rows])
-                IKH = np.eye(D) - K @ H
-                P = IKH @ P_pred @ IKH.T + K @ K.T
-            for kind, H, bb, fi in [m for m in node_meas if m[0] == "fix"]:
-                nu = -(bb + H @ dx)
-                S = H @ P @ H.T + np.eye(3)
-                # rows 0, 1 are the horizontal residual alone (lower-triangular whitening)
-                ch = float(nu[:2] @ np.linalg.solve(S[:2, :2], nu[:2]))
-                cv = float(nu[2] ** 2 / S[2, 2])
-                c2h[fi], c2v[fi] = ch, cv
-                ok_h[fi] = ch <= thr_h
-                if not ok_h[fi]:
-                    streak += 1
-                    if streak >= 2:
-                        # two fixes in a row refuse the filter: the filter, not the fixes, is
-                        # wrong. Inflate its covariance until this fix fits, and go on from it.
-                        P = P * (ch / thr_h)
-                        S = H @ P @ H.T + np.eye(3)
-                        ok_h[fi] = True
-                        reinit.append(fi)
-                else:
-                    streak = 0
-                if cfg.coarse_gate_m:
-                    Lc = np.linalg.cholesky(fmeas.ENU_TO_NED @ fx["cov"][fi] @ fmeas.ENU_TO_NED)
-                    ok_h[fi] &= float(np.hypot(*(Lc @ nu)[:2])) <= cfg.coarse_gate_m
-                ok_v[fi] = cv <= thr_v and bool(fx["use_v"][fi])
-                if fx["use_v"][fi] and ok_h[fi]:
-                    if not ok_v[fi]:
-                        streak_v += 1
-                        if streak_v >= 2:
-                            # the same for the vertical channel: without a height reference (a land
-                            # vehicle) nothing else would ever bring it back to the fixes
-                            P = P * (cv / thr_v)
-                            ok_v[fi] = True
-                            reinit_v.append(fi)
-                    else:
-                        streak_v = 0
-                rows = np.nonzero([ok_h[fi], ok_h[fi], ok_h[fi] and ok_v[fi]])[0]
-                if len(rows) == 0:
-                    continue
-                Hm, bm = H[rows], bb[rows]
-                nu = -(bm + Hm @ dx)
-                S = Hm @ P @ Hm.T + np.eye(len(rows))
-                K = np.linalg.solve(S, Hm @ P).T
-                dx = dx + K @ nu
-                IKH = np.eye(D) - K @ Hm
-                P = IKH @ P @ IKH.T + K @ K.T
-            est[j] = dx
-            if 0 < j < n - 1 and np.max(np.abs(dx[0:3])) ** 2 > att_lim:
+            # through the nodes of the chunk in numba, back here at a fix, a large attitude
+            # correction (to iterate with relinearised rows) or the attitude limit
+            j_first, ptr, Hs, bs = aid_rows[-1]
+            j, code = _filter_nodes(j, built - k0, dx, P, between[0], between[1], between[2], j_first, ptr, Hs, bs,
+                                    has_fix, est, att_lim, float(s[0]), n)
+            if code == _FILTER_DONE:
+                continue
+            if code == _FILTER_RESTART:
+                restart = True
+            else:
+                if code == _FILTER_ITERATE:
+                    dx[:], P[:] = iterated_update(j, k0 + j, dx.copy(), P.copy())
+                dxn, Pn = dx.copy(), P.copy()
+                for H, bb, fi in fix_meas.get(k0 + j, []):
+                    dxn, Pn = _fix_update(dxn, Pn, H, bb, fi)
+                dx[:], P[:] = dxn, Pn
+                est[j] = dx
+                restart = 0 < j < n - 1 and np.max(np.abs(dx[0:3])) ** 2 > att_lim
+            if restart:
                 # the attitude has moved too far from the dead-reckoned track (after a gap, from a
                 # poor start) for the linearisation to hold: restart the dead reckoning from here
-                k1, n = k, j + 1
+                k1, n = k0 + j, j + 1
                 xs, est = xs.sub(0, n), est[:n]
                 break
+            j += 1
         xc = xs.retract(est * s[None, :], L)
         sl = slice(k0, k1 + 1)
         C[sl], r[sl], v[sl], z[sl], aux[sl] = xc.C, xc.r, xc.v, xc.z, xc.aux
