@@ -565,7 +565,9 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
             # the velocity change, split into the specific-force part (which turns with the node's
             # attitude) and gravity and Coriolis over the time to the node
             tau = (p.imu_t_ns[aid["sample"][m]] / 1e9 - p.node_t[aid["node"][m]])[:, None]
-            w = (frames.gravity_ecef(r[kn]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[kn])) * tau
+            nodes, kn_u = np.unique(kn, return_inverse=True)  # gravity and Coriolis once per node
+            gc = frames.gravity_ecef(r[nodes]) - 2.0 * np.cross(frames.earth_rate_ecef(), v[nodes])
+            w = gc[kn_u.reshape(-1)] * tau
             aid["w"][m] = w
             aid["u"][m] = np.einsum("nji,nj->ni", C[kn], Vw[q] - v[kn] - w)
     return (C, r, v, x_node) if return_state else (C, r, v)
