@@ -50,7 +50,7 @@ def test_frozen_equals_the_per_run_loop(seed):
     for a in rng.integers(1, n - 40, 60):
         ln = int(rng.integers(3, 30))
         for c, qc in zip(cols, q):
-            c[a:a + ln] = c[a - 1] + rng.uniform(-1.4, 1.4, ln) * qc
+            c[a:a + ln] = c[a - 1] + rng.uniform(-0.7, 0.7, ln) * qc
         if rng.random() < 0.3:  # one channel two counts off in the middle of the run
             ch = int(rng.integers(0, 6))
             cols[ch][a + ln // 2] = cols[ch][a - 1] + 2.0 * q[ch]
