@@ -643,6 +643,46 @@ def _inverse(A, nb):
 
 
 @numba.njit(cache=True)
+def _spd_solve(S, B):
+    """``S^-1 B`` for a symmetric positive-definite ``S`` (m, m) by Cholesky factorisation and
+    substitution, row by row over the columns of ``B`` (m, n); ``np.linalg.solve`` if ``S`` is
+    not positive definite. Quicker than LAPACK's general solver for the forward filter's small
+    systems (m about 20)."""
+    m = S.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return np.linalg.solve(S, B)
+        ljj = np.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, m):
+            e = S[i, j]
+            for k in range(j):
+                e -= L[i, k] * L[j, k]
+            L[i, j] = e / ljj
+    Y = B.copy()
+    n = B.shape[1]
+    for i in range(m):  # L Y = B
+        for k in range(i):
+            lik = L[i, k]
+            for c in range(n):
+                Y[i, c] -= lik * Y[k, c]
+        for c in range(n):
+            Y[i, c] /= L[i, i]
+    for i in range(m - 1, -1, -1):  # L^T X = Y
+        for k in range(i + 1, m):
+            lki = L[k, i]
+            for c in range(n):
+                Y[i, c] -= lki * Y[k, c]
+        for c in range(n):
+            Y[i, c] /= L[i, i]
+    return Y
+
+
+@numba.njit(cache=True)
 def _filter_nodes(j, j_last, dx, P, Ai, Aj, bb, j_first, ptr, H, b, has_fix, est, att_lim, s0, n):
     """The forward filter (:func:`forward_filter`) through segment nodes ``j .. j_last``:
     prediction, then one update with the node's aid rows ``H dx + b`` (row pointer ``ptr`` from
@@ -668,7 +708,7 @@ def _filter_nodes(j, j_last, dx, P, Ai, Aj, bb, j_first, ptr, H, b, has_fix, est
             nu = -(b[r0:r1] + Hh @ x)
             HP = Hh @ Pc
             S = HP @ Hh.T + np.eye(r1 - r0)
-            K = np.linalg.solve(S, HP).T.copy()
+            K = _spd_solve(S, HP).T.copy()
             dxk = K @ nu
             moved = 0.0
             for c in range(3):
