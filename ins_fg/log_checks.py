@@ -206,7 +206,8 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     # duplicates: a later sample with the time and the increments of an earlier one (a block
     # written twice); two different samples for one time are refused below, with the order
     dup = np.zeros(n, bool)
-    if _first_not_increasing(t) >= 0:
+    j_back = _first_not_increasing(t)
+    if j_back >= 0:
         order = np.lexsort((np.arange(n), t))
         same_t = np.r_[False, np.diff(t[order]) == 0]
         if same_t.any():
@@ -225,7 +226,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     any_dup = bool(dup.any())
     ik = np.nonzero(keep)[0] if any_dup else None  # None: every sample (no index array)
     tk = t[ik] if any_dup else t
-    j = _first_not_increasing(tk) + 1
+    j = (_first_not_increasing(tk) if any_dup else j_back) + 1
     if j > 0:
         a, b = (int(ik[j - 1]), int(ik[j])) if any_dup else (j - 1, j)
         if tk[j] == tk[j - 1]:
@@ -243,9 +244,9 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
         dt_nom = 0
     if nk > 0:
         cand = _steps_at_least(tk, dt_nom, CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)
-        extra = np.zeros(nk, np.int64)
-        extra[cand] = tk[cand + 1] - tk[cand] - dt_nom
-        whole = np.round(extra[cand] / 1e9)
+        extra_c = tk[cand + 1] - tk[cand] - dt_nom
+        extra = dict(zip(cand.tolist(), extra_c.tolist()))
+        whole = np.round(extra_c / 1e9)
         for j, w in zip(cand.tolist(), whole.tolist()):
             if w < CLOCK_STEP_MIN_S or abs(extra[j] - w * 1e9) > 0.5 * dt_nom:
                 continue

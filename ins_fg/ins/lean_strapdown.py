@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
 from ..earth import A_M, B_M, E2, EP2, F, OMEGA_IE_RADPS, normal_gravity_from_sin2
-from .strapdown import _C, _DTH, _DV, _HL, _R, _V
+from .strapdown import STATE_OFFSETS
+
+_R, _V, _C, _DTH, _DV, _HL = STATE_OFFSETS
 
 ROTATION_SERIES_MAX_RAD2 = 1e-4
 """Below this squared step angle (rad^2, a step of 0.01 rad) the rotation's coefficients

@@ -40,6 +40,10 @@ _xyz = frames.xyz_from_geodetic
 # state vector layout
 _R, _V, _C, _DTH, _DV, _HL = 0, 3, 6, 15, 18, 21
 STATE_SIZE = 23
+STATE_OFFSETS = (_R, _V, _C, _DTH, _DV, _HL)
+"""Where the state vector holds the ECEF position (3, m), velocity (3, m/s), attitude C_es (9, row
+by row), the previous sample's angle and velocity increments (3 + 3) and the height loop's
+acceleration correction (1, m/s^2), for kernels that share the state (:mod:`.lean_strapdown`)."""
 
 
 @dataclass(frozen=True)
