@@ -41,6 +41,7 @@ from ..modulation import table_track
 from ..rotations import exp_so3, log_so3
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
 from . import aiding, solver
+from .chi_square import chi2_ppf
 from .config import SmootherConfig, SmootherError
 from .solution import TOPIC_OF, Solution, finish_summary, fit_status, make_solution
 
@@ -800,14 +801,13 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     dict with ``x`` (a :class:`State` at every node: the filtered estimates), ``fix_h_ok``,
     ``fix_v_ok`` (per fix), ``fix_chi2_h``, ``fix_chi2_v`` (the innovation statistics).
     """
-    from scipy.stats import chi2
 
     N, D, s = len(p.node_t), L.D, L.scale
     fx = p.fixes
     nf = len(fx["node"])
     ok_h, ok_v = np.ones(nf, bool), np.ones(nf, bool)
     c2h, c2v = np.full(nf, np.nan), np.full(nf, np.nan)
-    thr_h, thr_v = chi2.ppf(cfg.reject_probability, 2), chi2.ppf(cfg.reject_probability, 1)
+    thr_h, thr_v = chi2_ppf(cfg.reject_probability, 2), chi2_ppf(cfg.reject_probability, 1)
     C = np.zeros((N, 3, 3))
     r = np.zeros((N, 3))
     v = np.zeros((N, 3))
