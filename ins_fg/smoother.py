@@ -92,14 +92,23 @@ def smooth(log: VoyageLog | str, config: SmootherConfig | None = None, progress=
             # check_log); its first span says which problem it is
             head = read_log(log, topics=list(INPUT_TOPICS), time_range_s=(-1e9, STREAM_PEEK_S))
             kind = _pick_problem(head, cfg)[1]
-            del head
             if kind == "raw_imu":
+                del head
                 sol = streaming.smooth_raw_imu_stream(log, cfg, wall0, add_checks=add_log_checks)
                 ensure_status(sol.summary)
                 return sol
+            if kind == "ins_output":  # the INS's output, read window by window too
+                from .smoothing.ins_output_stream import smooth_ins_output_stream, stream_options
+
+                opts = stream_options(head, cfg)
+                del head
+                sol = smooth_ins_output_stream(log, cfg, opts, wall0, add_checks=add_log_checks)
+                ensure_status(sol.summary)
+                return sol
+            del head
         if cfg.checkpoint_dir is not None:
             raise SmootherError("smoother.checkpoint_dir (--checkpoint) applies to a streamed fixed-lag smooth of a "
-                                "raw-IMU log given by its path")
+                                "raw-IMU or INS-output log given by its path")
         if not isinstance(log, VoyageLog):
             log = read_log(log, topics=list(INPUT_TOPICS))
         t_read = time.perf_counter() - wall0

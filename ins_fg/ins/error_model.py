@@ -207,7 +207,8 @@ def trajectory_inputs(traj: Trajectory, t_s: ArrayLike, ins_type: str, azimuth: 
 
 def nav_inputs(t_s: ArrayLike, r_e_m: ArrayLike, v_e_mps: ArrayLike, C_eb: ArrayLike, ins_type: str,
                azimuth: str = "wander", *, a_e_mps2: ArrayLike | None = None, damping: tuple[float, float] | None = None,
-               height_tau_s: float = 100.0) -> TrajectoryInputs:
+               height_tau_s: float = 100.0, origin_lat_lon_rad: tuple[float, float] | None = None,
+               free_azimuth0_rad: float = 0.0, C_ew_at: tuple[int, NDArray] | None = None) -> TrajectoryInputs:
     """The error model's inputs from sampled navigation states (the truth, or an INS's own output:
     the error of an error is second order).
 
@@ -219,6 +220,16 @@ def nav_inputs(t_s: ArrayLike, r_e_m: ArrayLike, v_e_mps: ArrayLike, C_eb: Array
     ins_type, azimuth, damping, height_tau_s : as :func:`trajectory_inputs`.
     a_e_mps2 : (n, 3), optional
         ECEF acceleration, m/s^2; default the derivative of ``v_e_mps`` (``numpy.gradient``).
+    origin_lat_lon_rad : (lat, lon), rad, optional
+        Where the platforms were aligned (t = 0): the inertial platforms' frame is the NED there
+        at t = 0. Default the first sample's position (a span of a voyage that does not start at
+        its alignment gives the voyage's first position).
+    free_azimuth0_rad : float
+        A free-azimuth platform's angle at the first sample, rad (0 at alignment).
+    C_ew_at : (k, C_ew), optional
+        The wander frame (w -> ECEF) at sample ``k``, for a span of a longer path (the frame is
+        carried along the path from its first sample: :func:`wander_frame`). Default NED at the
+        first sample.
     """
     if ins_type not in INS_TYPES:
         raise ValueError(f"ins_type: expected one of {', '.join(INS_TYPES)}, got {ins_type!r}")
@@ -239,6 +250,8 @@ def nav_inputs(t_s: ArrayLike, r_e_m: ArrayLike, v_e_mps: ArrayLike, C_eb: Array
     lat, lon, h = frames.lla_from_ecef(r)
     C_en = frames.C_en(lat, lon)
     C_ew = wander_frame(r)
+    if C_ew_at is not None:  # the same minimal-rotation steps from another start: a constant turn on the right
+        C_ew = C_ew @ (C_ew[C_ew_at[0]].T @ np.asarray(C_ew_at[1], float))
     C_we = np.swapaxes(C_ew, -1, -2)
     C_nw = np.swapaxes(C_en, -1, -2) @ C_ew
     v_w = np.einsum("nij,nj->ni", C_we, v)
@@ -250,10 +263,10 @@ def nav_inputs(t_s: ArrayLike, r_e_m: ArrayLike, v_e_mps: ArrayLike, C_eb: Array
     if azimuth == "wander":
         level = np.broadcast_to(np.eye(3), (len(t), 3, 3)).copy()
     elif azimuth == "free":
-        level = frames.rot_z(_cumtrapz(OMEGA_IE_RADPS * np.sin(lat), t))
+        level = frames.rot_z(free_azimuth0_rad + _cumtrapz(OMEGA_IE_RADPS * np.sin(lat), t))
     else:
         level = np.swapaxes(C_nw, -1, -2)
-    C_en0 = frames.C_en(lat[0], lon[0])
+    C_en0 = frames.C_en(lat[0], lon[0]) if origin_lat_lon_rad is None else frames.C_en(*origin_lat_lon_rad)
     inertial = C_we @ frames.rot_z(-OMEGA_IE_RADPS * t) @ C_en0  # platform fixed in inertial space
     hull = C_we @ C_eb
     C_wg = {"strapdown": hull, "semi_analytic": level, "geometric": inertial, "analytic": inertial}[ins_type]

@@ -393,6 +393,70 @@ def _node_mean(node: NDArray, n_nodes: int, vals: NDArray) -> tuple[NDArray, NDA
     return out, cnt
 
 
+# ----------------------------------------------------------------------------- fixed-lag windows
+@dataclass
+class CarriedPrior:
+    """What a fixed-lag window hands on: the marginal of its final nodes (and of everything before
+    them) on its cut node and the static parameters, ``| A_n (X_0 - X_lin) + A_s (theta - theta_lin)
+    - b |`` in natural units (the next window's node 0 is that cut node)."""
+
+    A_n: NDArray
+    A_s: NDArray
+    b: NDArray
+    X_lin: NDArray
+    th_lin: NDArray
+
+    def block(self, x) -> tuple:
+        """The prior as a solver block on node 0 and the static variable."""
+        X, th = x
+        res = self.A_n @ (X[0] - self.X_lin) + self.A_s @ (th - self.th_lin) - self.b
+        return ("prior", np.array([[0, sv.STATIC]]), [self.A_n[None], self.A_s[None]], res[None])
+
+    def mean_cov(self, scale: NDArray) -> tuple[NDArray, NDArray]:
+        """Mean and covariance of ``(X_0, theta) / scale`` (the forward filter's coordinates)."""
+        d = self.A_n.shape[1]
+        A = np.hstack([self.A_n * scale[None, :d], self.A_s * scale[None, d:]])
+        Ai = np.linalg.pinv(A)
+        return np.r_[self.X_lin, self.th_lin] / scale + Ai @ self.b, Ai @ Ai.T
+
+
+@dataclass
+class WindowStart:
+    """How one window of a fixed-lag smooth sits in its voyage (:mod:`.ins_output_stream`).
+
+    Attributes
+    ----------
+    t_origin_s : the voyage's first ``/ins/nav`` time, s since the log's start (the error model's
+        t = 0, and the origin of the node and sub-step grids).
+    lat0_rad, lon0_rad : the position of that record (the inertial platforms' alignment frame, the
+        damping gains' latitude).
+    free_azimuth0_rad : a free-azimuth platform's angle at the window's first record.
+    current, damping_log, clock : the first window's current model, log kind and whether the fixes'
+        clock offset is estimated (None: decided from this window's data).
+    aid_split_s : the window's cut time, or None: log and heading records before it attach to the
+        nodes before it (which the window makes final; the next window starts there).
+    prior : the marginal of the windows before, or None (the first window: the initial priors).
+    t_first_node_s : the window's first node time (its output may start earlier, so that the
+        sub-step means and accelerations at that node are the voyage's); None: the first record.
+    pre_node_t_s : the window before's node times in that lead-in (they are sub-step points).
+    C_ew0 : (3, 3) the wander frame (the error state's axes) at the first node, as the window
+        before carried it there.
+    """
+
+    t_origin_s: float
+    lat0_rad: float
+    lon0_rad: float
+    free_azimuth0_rad: float = 0.0
+    current: str | None = None
+    damping_log: str | None = None
+    clock: bool | None = None
+    aid_split_s: float | None = None
+    prior: CarriedPrior | None = None
+    t_first_node_s: float | None = None
+    pre_node_t_s: NDArray | None = None
+    C_ew0: NDArray | None = None
+
+
 # ----------------------------------------------------------------------------- the problem
 class InsOutputProblem:
     """The linear smoothing problem of an INS-output log (a :class:`~.solver.Problem`).
@@ -400,13 +464,19 @@ class InsOutputProblem:
     The state is a pair ``(X, theta)``: ``X`` (n_nodes, d) the error state at every node,
     ``theta`` (p,) the static parameters (the drift model's, then the fixes' clock offset).
     Every factor is linear: each kind is kept as ``r0 + A_node x_node (+ A_static theta)``.
+
+    ``start`` (a :class:`WindowStart`) makes the problem of one window of a fixed-lag smooth
+    (:mod:`.ins_output_stream`): the log is a span of the voyage, its times and node grid are the
+    voyage's, the model is the one the first window settled, and the first node's prior is the
+    marginal of the windows before.
     """
 
     linear = True
     """Every residual is affine in the state: the solver solves once (and reweights)."""
 
-    def __init__(self, log: VoyageLog, cfg: Any, opts: InsOutputOptions) -> None:
+    def __init__(self, log: VoyageLog, cfg: Any, opts: InsOutputOptions, start: WindowStart | None = None) -> None:
         self.cfg = cfg
+        self.start = start
         self.log = log
         self.warnings: list[str] = list(log.warnings)
         self.rejected: list[dict] = []
@@ -420,7 +490,16 @@ class InsOutputProblem:
         # the nodes: every node interval on the output's own grid, plus the output samples nearest the fixes
         fx = log.fixes
         fix_t = np.zeros(0) if fx is None else np.asarray(fx["t_s"], float)
-        grid_t = np.arange(t[0], t[-1] + 1e-9, o.node_interval_s)
+        # times from the voyage's first output record (the platforms' t = 0 of the error model)
+        t_org = t[0] if start is None else start.t_origin_s
+        self.t_origin_s = float(t_org)
+        # a fixed-lag window's output starts before its first node (the sub-step means and the
+        # acceleration there are then the voyage's)
+        i0 = 0 if start is None or start.t_first_node_s is None else int(np.searchsorted(t, start.t_first_node_s - 1e-9))
+        if i0 >= len(t) - 1:
+            raise InsOutputError(f"{log.path}: the /ins/nav record is too short to smooth")
+        k0 = np.floor((t[i0] - t_org) / o.node_interval_s + 1e-9)
+        grid_t = t_org + np.arange(k0, np.floor((t[-1] - t_org) / o.node_interval_s + 1e-9) + 1) * o.node_interval_s
         want = np.searchsorted(t, grid_t - 1e-9)
         fix_ok = np.zeros(len(fix_t), bool)
         if len(fix_t):
@@ -433,16 +512,20 @@ class InsOutputProblem:
         for i in gap:
             self.warnings.append(f"/ins/nav gap of {dt[i]:.1f} s after t = {t[i]:.1f} s: the error state is propagated "
                                  f"across it by the model alone, with its growing uncertainty")
-        node_samp = np.unique(np.r_[want, fsamp, gap, gap + 1, len(t) - 1].astype(int))
-        node_samp = node_samp[(node_samp >= 0) & (node_samp < len(t))]
+        node_samp = np.unique(np.r_[i0, want, fsamp, gap, gap + 1, len(t) - 1].astype(int))
+        node_samp = node_samp[(node_samp >= i0) & (node_samp < len(t))]
         self.node_samp = node_samp
         self.node_t = t[node_samp]
         self.n_nodes = N = len(node_samp)
         if N < 2:
             raise InsOutputError(f"{log.path}: the /ins/nav record is too short to smooth")
         # sub-step grid for the transitions: every substep_s on the output grid, plus the nodes
-        sub = np.searchsorted(t, np.arange(t[0], t[-1] + 1e-9, o.substep_s) - 1e-9)
-        g_idx = np.unique(np.r_[sub, node_samp].astype(int))
+        j0 = np.floor((t[0] - t_org) / o.substep_s + 1e-9)
+        sub = np.searchsorted(t, t_org + np.arange(j0, np.floor((t[-1] - t_org) / o.substep_s + 1e-9) + 1) * o.substep_s
+                              - 1e-9)
+        pre = np.zeros(0, int) if start is None or start.pre_node_t_s is None else \
+            np.searchsorted(t, np.asarray(start.pre_node_t_s, float) - 1e-9)  # the window before's nodes there
+        g_idx = np.unique(np.r_[sub, node_samp, pre].astype(int))
         g_idx = g_idx[g_idx < len(t)]
         self.g_idx = g_idx
         node_in_g = np.searchsorted(g_idx, node_samp)
@@ -452,9 +535,14 @@ class InsOutputProblem:
         if o.damping == "on":
             from ..ins.platform import damping_gains
 
-            damping = damping_gains(o.damping_ratio, o.damping_k2, float(nav["lat"][0]))
-        self.inp = em.nav_inputs(t[g_idx] - t[0], nav["r"][g_idx], v_s, C_eb_at(nav, g_idx), o.ins_type, o.azimuth,
-                                 damping=damping, height_tau_s=o.height_tau_s)
+            damping = damping_gains(o.damping_ratio, o.damping_k2,
+                                    float(nav["lat"][0]) if start is None else start.lat0_rad)
+        self.inp = em.nav_inputs(t[g_idx] - t_org, nav["r"][g_idx], v_s, C_eb_at(nav, g_idx), o.ins_type, o.azimuth,
+                                 damping=damping, height_tau_s=o.height_tau_s,
+                                 origin_lat_lon_rad=None if start is None else (start.lat0_rad, start.lon0_rad),
+                                 free_azimuth0_rad=0.0 if start is None else self._free_azimuth_g0(t[g_idx], nav, g_idx,
+                                                                                                    node_in_g[0]),
+                                 C_ew_at=None if start is None or start.C_ew0 is None else (int(node_in_g[0]), start.C_ew0))
         # aids
         self.log_recs = log.json_topics.get("/log") if cfg.use_log else None
         log_kind = self.log_recs[0].get("kind", "em") if self.log_recs else None
@@ -462,10 +550,14 @@ class InsOutputProblem:
         if current == "auto":
             current = "random_walk" if (log_kind == "em" or (damping is not None and log_kind != "doppler")) else "none"
         damping_log = "doppler" if log_kind == "doppler" else "em"
+        if start is not None and start.current is not None:  # the first window's: every window has one state
+            current, damping_log = start.current, start.damping_log
+        self.current_mode, self.damping_log = current, damping_log
         self.model = _drift_model(o, damping, current, damping_log)
         self.lay = dr.layout(self.model)
         d, p0 = self.lay.d, self.lay.p
-        self.clock = o.clock_offset_sigma_s > 0 and fix_ok.sum() >= 3
+        self.clock = (o.clock_offset_sigma_s > 0 and fix_ok.sum() >= 3) if start is None or start.clock is None \
+            else start.clock
         self.p = p0 + (1 if self.clock else 0)
         t_a = time.perf_counter()
         self.tr = dr.transitions(self.model, self.inp, node_in_g)
@@ -474,7 +566,8 @@ class InsOutputProblem:
             self.warnings.append(f"{self.tr.n_floored} process-noise eigenvalues raised to the floor "
                                  f"(factors.ins_drift.EIG_FLOOR)")
         # resets
-        rt, rdp, rdv, self.reset_source = _resets(log, nav, o, self.warnings)
+        nav_r = nav if i0 == 0 else {k: (v[i0:] if isinstance(v, np.ndarray) else v) for k, v in nav.items()}
+        rt, rdp, rdv, self.reset_source = _resets(log, nav_r, o, self.warnings)
         inside = (rt > self.node_t[0]) & (rt <= self.node_t[-1])
         if (~inside).any():
             self.warnings.append(f"{int((~inside).sum())} resets outside the smoothed span ignored")
@@ -484,12 +577,12 @@ class InsOutputProblem:
         if len(rt):
             lat_r = np.interp(rt, t, nav["lat"])
             lon_r = np.interp(rt, t, nav["lon"])
-            kr = np.clip(np.searchsorted(self.tr.t_s + t[0], rt, side="left"), 1, N - 1)
+            kr = np.clip(np.searchsorted(self.tr.t_s + t_org, rt, side="left"), 1, N - 1)
             C_ew_r = self.inp.C_ew[node_in_g[kr]]
             dpos_w = dr.ned_to_w(rdp, lat_r, lon_r, C_ew_r)
             dvel_w = dr.ned_to_w(rdv, lat_r, lon_r, C_ew_r)
             T = em.transport_matrix(self.inp)[node_in_g[kr]]
-            u = dr.reset_inputs(self.tr, rt - t[0], dr.reset_jump(dpos_w, dvel_w, T, d))
+            u = dr.reset_inputs(self.tr, rt - t_org, dr.reset_jump(dpos_w, dvel_w, T, d))
         self.u = u
         self.tr.A_mid = None  # only the reset inputs need it: (N, d, d) less to hold
         # the space: node scales and static scales
@@ -510,6 +603,12 @@ class InsOutputProblem:
         self.fix_active = np.ones(len(self.fixes["node"]), bool)
 
     # --- construction
+    def _free_azimuth_g0(self, t_g: NDArray, nav: dict, g_idx: NDArray, g_node0: int) -> float:
+        """A free-azimuth platform's angle at the first sub-step point, from the window start's
+        angle at its first node (the trapezoids of :func:`ins_fg.ins.error_model.nav_inputs`)."""
+        y = em.OMEGA_IE_RADPS * np.sin(nav["lat"][g_idx[:g_node0 + 1]])
+        return float(self.start.free_azimuth0_rad - np.sum(0.5 * np.diff(t_g[:g_node0 + 1]) * (y[1:] + y[:-1])))
+
     def _fix_validity(self, fx: dict, fix_t: NDArray, t: NDArray) -> NDArray:
         cov = fx["cov_enu_m2"]
         diag = np.diagonal(cov, axis1=1, axis2=2)
@@ -607,6 +706,12 @@ class InsOutputProblem:
         t = self.nav["t"]
         ok = (np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6) & (t_meas >= t[0]) & \
             (t_meas <= t[-1])
+        split = None if self.start is None else self.start.aid_split_s
+        if split is not None:
+            # a fixed-lag window: what lies before its cut node's time is final with the nodes before
+            # that node (the next window, which starts there, does not see it)
+            c = int(np.searchsorted(nt, split - 1e-9))
+            node = np.where((t_meas < split - 1e-9) & (node >= c) & (c > 0), c - 1, node)
         return node, ok
 
     def _eff_sigma(self, sig: NDArray, cnt: NDArray, span_s: float) -> NDArray:
@@ -678,7 +783,7 @@ class InsOutputProblem:
         As = np.zeros((len(use), rows, p))
         As[:, :, :self.lay.p] = Jt
         return {"node": use, "t_s": self.node_t[use], "A": Jx, "As": As, "r0": res, "kind": "doppler" if doppler else "em",
-                "samples": int(len(lt))}
+                "samples": int(len(lt)), "count": cnt[use].astype(int)}
 
     def _build_heading(self) -> dict | None:
         recs = self.log.json_topics.get("/heading") if self.cfg.use_heading else None
@@ -718,7 +823,7 @@ class InsOutputProblem:
         res, J = dr.heading_residuals(self.lay, np.zeros((len(use), self.lay.d)), zm[use], se, nav["lat"][s],
                                       nav["h"][s], C_nw)
         return {"node": use, "t_s": self.node_t[use], "A": J, "As": np.zeros((len(use), 1, self.p)), "r0": res,
-                "samples": int(len(ht))}
+                "samples": int(len(ht)), "count": cnt[use].astype(int)}
 
     # --- the solver's interface
     def zero_state(self) -> tuple[NDArray, NDArray]:
@@ -751,7 +856,9 @@ class InsOutputProblem:
             b = r0[sl] + np.einsum("nij,nj->ni", Ai[sl], X[sl]) + np.einsum("nij,nj->ni", Aj[sl], X[sl1]) + \
                 np.einsum("nij,j->ni", As[sl], th)
             out.append(("between", np.c_[i, i + 1, np.full(len(i), sv.STATIC)], [Ai[sl], Aj[sl], As[sl]], b))
-        if lo == 0:
+        if lo == 0 and self.start is not None and self.start.prior is not None:
+            out.append(self.start.prior.block(x))
+        elif lo == 0:
             xs = self.x_prior_sigma
             out.append(("prior", np.array([[0]]), [np.diag(1.0 / xs)[None]], (X[0] / xs)[None]))
             ts = self.theta_prior_sigma
@@ -803,6 +910,8 @@ class InsOutputProblem:
         Ai, Aj, As, r0 = self.between
         P = np.diag(np.r_[self.x_prior_sigma, self.theta_prior_sigma] / s) ** 2
         m = np.zeros(n)
+        if self.start is not None and self.start.prior is not None:
+            m, P = self.start.prior.mean_cov(s)  # the windows before, in the scaled coordinates
         fx = self.fixes
         nf = len(fx["node"])
         ok = np.ones(nf, bool)
@@ -910,14 +1019,42 @@ FIT_OK_TOPIC_CHI2 = 4.0
 _TOPIC = {"between": "drift_model", "prior": "initial_prior", "fix": "/fix", "log": "/log", "heading": "/heading"}
 
 
-def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
-    """The chi-square of every kind (unweighted, the rejected fixes left out), per segment between
-    used fixes, and whether the fit is acceptable."""
+def fit_parts(pb: InsOutputProblem, x, used: NDArray, cut: int | None = None, pending: dict | None = None) -> dict:
+    """The chi-square sums of a solution (unweighted, the rejected fixes left out): per topic, per
+    segment between used fixes, and the counts :func:`fit_verdict` judges.
+
+    Parameters
+    ----------
+    pb, x, used : the problem, its solution and which fixes are used.
+    cut : int, optional
+        Only the rows of the nodes ``[0, cut)`` (the nodes a fixed-lag window makes final: each
+        row is then counted in exactly one window); the carried prior of a window is left out (it
+        sums rows counted before). None: every node.
+    pending : dict, optional
+        The open segment handed on by the window before (``t0_s`` of its last used fix, ``chi2``,
+        ``rows`` up to this window's node 0); the first segment here closes it.
+
+    Returns
+    -------
+    dict: ``by`` (``{topic: {"n", "rows", "chi2"}}``), ``total``, ``meas_rows``, ``segments`` (the
+    segments that end at a fix of ``[0, cut)``), ``pending`` (the segment left open at ``cut``,
+    or None), ``n_fix`` and ``refused`` (the fixes of ``[0, cut)``), ``probability``.
+    """
+    N = pb.n_nodes
+    c_end = N if cut is None else int(cut)
     w1 = {"fix": used.astype(float), "log": np.ones_like(pb.w["log"]), "heading": np.ones_like(pb.w["heading"])}
-    blocks = pb.blocks(x, 0, pb.n_nodes, None, weights=w1, active=used)
+    blocks = pb.blocks(x, 0, N, None, weights=w1, active=used)
+    carried = pb.start is not None and pb.start.prior is not None
     by: dict[str, dict] = {}
     total, meas_rows = 0.0, 0
     for kind, keys, _, b in blocks:
+        if kind == "prior" and carried:
+            continue
+        if c_end < N:
+            sel = keys[:, 0] < c_end
+            if not sel.any():
+                continue
+            keys, b = keys[sel], b[sel]
         t = _TOPIC.get(kind, kind)
         e = by.setdefault(t, {"n": 0, "rows": 0, "chi2": 0.0})
         e["n"] += len(keys)
@@ -927,46 +1064,84 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
         total += c
         if kind not in ("between", "prior"):
             meas_rows += b.size
-    out_by = {t: {"n": e["n"], "rows": e["rows"], "chi2_per_n": e["chi2"] / max(e["rows"], 1)} for t, e in by.items()}
-    dof = max(meas_rows, 1)
-    cpd = total / dof
-    bad = [t for t, e in out_by.items() if e["rows"] and t not in ("drift_model", "initial_prior")
-           and e["chi2_per_n"] > FIT_OK_TOPIC_CHI2]
     # per segment between consecutive used fixes: the transitions and the aids in it, the fix at its end
     segs = []
     fx = pb.fixes
     fn = fx["node"][used] if len(fx["node"]) else np.zeros(0, int)
     ft = fx["t_s"][used] if len(fx["node"]) else np.zeros(0)
     q = pb.opts.segment_test_probability
-    if len(fn) >= 2:
+    out_pending = pending
+    if len(fn) >= 2 or (len(fn) and cut is not None) or pending is not None:
         Ai, Aj, As, r0 = pb.between
         X, th = x
-        i = np.arange(pb.n_nodes - 1)
+        i = np.arange(N - 1)
         bt = r0 + np.einsum("nij,nj->ni", Ai, X[i]) + np.einsum("nij,nj->ni", Aj, X[i + 1]) + \
             np.einsum("nij,j->ni", As, th)
         c_tr = np.r_[0.0, np.cumsum(np.sum(bt**2, axis=1))]
-        rf = fx["r0"] + np.einsum("nij,nj->ni", fx["A"], X[fx["node"]]) + np.einsum("nij,j->ni", fx["As"], th)
-        c_fix = np.sum(rf**2, axis=1)[used]
-        rows_fix = rf.shape[1]
-        aid_c = np.zeros(pb.n_nodes)
-        aid_r = np.zeros(pb.n_nodes)
+        if len(fn):
+            rf = fx["r0"] + np.einsum("nij,nj->ni", fx["A"], X[fx["node"]]) + np.einsum("nij,j->ni", fx["As"], th)
+            c_fix = np.sum(rf**2, axis=1)[used]
+            rows_fix = rf.shape[1]
+        aid_c = np.zeros(N)
+        aid_r = np.zeros(N)
         for m in (pb.logm, pb.headm):
             if m is not None and len(m["node"]):
                 r = m["r0"] + np.einsum("nij,nj->ni", m["A"], X[m["node"]]) + np.einsum("nij,j->ni", m["As"], th)
                 np.add.at(aid_c, m["node"], np.sum(r**2, axis=1))
                 np.add.at(aid_r, m["node"], r.shape[1])
         ca, cr = np.r_[0.0, np.cumsum(aid_c)], np.r_[0.0, np.cumsum(aid_r)]
-        for s in range(1, len(fn)):
-            a, b = int(fn[s - 1]), int(fn[s])
-            if b <= a:
+        last = None
+        for s in range(len(fn)):
+            b = int(fn[s])
+            if b >= c_end:
+                break
+            if last is not None:
+                a = int(fn[last])
+                last_t = float(ft[last])
+                if b <= a:
+                    continue
+                chi2 = float(c_tr[b] - c_tr[a] + c_fix[s] + ca[b + 1] - ca[a + 1])
+                rows = int(rows_fix + cr[b + 1] - cr[a + 1])
+            elif pending is not None:
+                last_t = float(pending["t0_s"])
+                chi2 = float(pending["chi2"] + c_tr[b] + c_fix[s] + ca[b + 1])
+                rows = int(pending["rows"] + rows_fix + cr[b + 1])
+            else:
+                last = s
                 continue
-            chi2 = float(c_tr[b] - c_tr[a] + c_fix[s] + ca[b + 1] - ca[a + 1])
-            rows = int(rows_fix + cr[b + 1] - cr[a + 1])
+            last = s
             lim = float(sps.chi2.ppf(q, rows))
-            segs.append({"t0_s": float(ft[s - 1]), "t1_s": float(ft[s]), "chi2": chi2, "dof": rows,
+            segs.append({"t0_s": last_t, "t1_s": float(ft[s]), "chi2": chi2, "dof": rows,
                          "limit": lim, "ok": bool(chi2 <= lim)})
-    n_fix = len(pb.fixes["node"])
-    refused = n_fix - int(np.sum(used)) if n_fix else 0
+        if cut is not None:
+            if last is not None:
+                a = int(fn[last])
+                out_pending = {"t0_s": float(ft[last]), "chi2": float(c_tr[c_end] - c_tr[a] + ca[c_end] - ca[a + 1]),
+                               "rows": int(cr[c_end] - cr[a + 1])}
+            elif pending is not None:
+                out_pending = {"t0_s": float(pending["t0_s"]), "chi2": float(pending["chi2"] + c_tr[c_end] + ca[c_end]),
+                               "rows": int(pending["rows"] + cr[c_end])}
+    in_span = fx["node"] < c_end if len(fx["node"]) else np.zeros(0, bool)
+    n_fix = int(in_span.sum())
+    refused = n_fix - int(np.sum(used[in_span])) if n_fix else 0
+    return {"by": by, "total": total, "meas_rows": int(meas_rows), "segments": segs, "pending": out_pending,
+            "n_fix": n_fix, "refused": refused, "probability": q}
+
+
+def fit_verdict(parts: dict) -> dict:
+    """Whether a fit is acceptable, from the sums of :func:`fit_parts` (of one solution, or added
+    over the windows of a fixed-lag smooth): the chi-square per degree of freedom, per topic, the
+    share of fixes refused and the segments that fail their test; with the warnings that say so."""
+    by = parts["by"]
+    total = parts["total"]
+    out_by = {t: {"n": e["n"], "rows": e["rows"], "chi2_per_n": e["chi2"] / max(e["rows"], 1)} for t, e in by.items()}
+    dof = max(parts["meas_rows"], 1)
+    cpd = total / dof
+    bad = [t for t, e in out_by.items() if e["rows"] and t not in ("drift_model", "initial_prior")
+           and e["chi2_per_n"] > FIT_OK_TOPIC_CHI2]
+    segs = parts["segments"]
+    q = parts["probability"]
+    n_fix, refused = parts["n_fix"], parts["refused"]
     most_refused = n_fix >= 2 and refused > 0.5 * n_fix
     ok = bool(cpd <= FIT_OK_COST_PER_DOF and not bad and not most_refused)
     warnings = []
@@ -980,16 +1155,24 @@ def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
                         f"over {FIT_OK_TOPIC_CHI2} per row: {worst}. The estimates and their sigmas are not to be "
                         f"trusted: the drift model does not fit this log")
     failed = [s for s in segs if not s["ok"]]
-    if failed:
+    n_seg = parts.get("n_segments", len(segs))
+    n_failed = parts.get("n_failed", len(failed))
+    if n_failed:
         lst = "; ".join(f"{s['t0_s'] / 3600:.2f} h to {s['t1_s'] / 3600:.2f} h (chi2 {s['chi2']:.0f} on {s['dof']} "
                         f"rows, limit {s['limit']:.0f})" for s in failed[:10])
-        warnings.append(f"{len(failed)} of {len(segs)} segments between fixes fail the chi-square test at "
-                        f"{q:g}: {lst}{' ...' if len(failed) > 10 else ''}. A reset missing from or mistimed in the "
+        warnings.append(f"{n_failed} of {n_seg} segments between fixes fail the chi-square test at "
+                        f"{q:g}: {lst}{' ...' if n_failed > 10 else ''}. A reset missing from or mistimed in the "
                         f"log, or a drift law the model does not have, is the likely cause there")
     return {"fit": {"cost": total, "dof": dof, "cost_per_dof": cpd, "by_topic": out_by, "ok": ok,
-                    "segments": {"n": len(segs), "failed": len(failed), "probability": q,
+                    "segments": {"n": n_seg, "failed": n_failed, "probability": q,
                                  "failed_list": failed[:50]}},
             "warnings": warnings}
+
+
+def fit_status(pb: InsOutputProblem, x, used: NDArray) -> dict:
+    """The chi-square of every kind (unweighted, the rejected fixes left out), per segment between
+    used fixes, and whether the fit is acceptable (:func:`fit_parts`, :func:`fit_verdict`)."""
+    return fit_verdict(fit_parts(pb, x, used))
 
 
 def _unit_of(name: str) -> tuple[str, float]:
@@ -1076,6 +1259,9 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
         use_log, use_heading, max_iterations).
     opts : InsOutputOptions, the INS-output settings.
 
+    With ``cfg.method = "fixed-lag"`` the log is smoothed in windows of ``cfg.window_s``
+    (:func:`.ins_output_stream.smooth_ins_output_stream`, which reads a log path window by window).
+
     Returns
     -------
     Solution
@@ -1084,6 +1270,10 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
     """
     wall0 = time.perf_counter() if wall0 is None else wall0
     opts = opts or InsOutputOptions()
+    if getattr(cfg, "method", "batch") == "fixed-lag":
+        from .ins_output_stream import smooth_ins_output_stream
+
+        return smooth_ins_output_stream(log, cfg, opts, wall0)
     t_a = time.perf_counter()
     pb = InsOutputProblem(log, cfg, opts)
     stats = sv.new_stats()
@@ -1175,7 +1365,7 @@ def make_solution(pb: InsOutputProblem, x, marg: sv.Marginals, used: NDArray, st
     Je = euler_jacobian(C_nb_corr)
     rpy_sig = sig(Je @ Hphi) / DEG
     # drifts per node: the static part through E(t) (and Psi's frames), the dynamic states
-    E = dr.static_transition(pb.model, pb.node_t - nav["t"][0])
+    E = dr.static_transition(pb.model, pb.node_t - pb.t_origin_s)
     p0 = lay.p
     xi = np.einsum("nij,j->ni", E, th[:p0])
     Pxi = E @ marg.static[:p0, :p0] @ np.swapaxes(E, -1, -2)
@@ -1286,5 +1476,6 @@ def _inputs_at(pb: InsOutputProblem, k: NDArray) -> em.TrajectoryInputs:
 
 
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
+           "fit_parts", "fit_verdict", "CarriedPrior", "WindowStart",
            "scenario_of", "nav_arrays", "window_mean", "C_nb_at", "C_eb_at",
            "log_ins_type", "NAV_TYPES"]
