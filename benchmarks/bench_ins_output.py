@@ -12,6 +12,12 @@ the peak RSS of each (VmHWM, reset between them), then ``ins-fg smooth`` end to 
 RSS). With ``--base`` (a checkout of other code, e.g. ``git worktree add /tmp/base 600ea96``) the
 same is run with that code on the same log, and the two solutions are compared (largest
 difference of the means in sigmas, and of the sigmas relative).
+
+``--part fixedlag90 [--days 90] [--long PATH] [--window H --lag H]`` (issue 13): the streamed
+fixed-lag smooth (``ins_fg.smooth(path, method="fixed-lag")``, read window by window) of a long
+semi-analytic voyage with 1 Hz INS output, simulated on first use at ``--long`` (a day takes
+about 25 s of CPU to simulate); prints the resident set after every window (the memory curve),
+the wall and CPU time, and the peak.
 """
 from __future__ import annotations
 
@@ -312,19 +318,56 @@ def fixed_lag_curve(log_path: Path, window_h: float, lag_h: float, every: int) -
           f"RSS {_rss_mb():.0f} MB, peak {_peak_mb():.0f} MB")
 
 
+def fixed_lag_stream_curve(log_path: Path, window_h: float, lag_h: float, every: int) -> None:
+    """The memory curve of the streamed fixed-lag INS-output smooth: RSS after every window."""
+    from ins_fg.smoothing.ins_output_stream import smooth_ins_output_stream
+
+    print(f"# streamed fixed-lag INS-output smooth of {log_path} ({log_path.stat().st_size / 1e9:.2f} GB), window "
+          f"{window_h:g} h, lag {lag_h:g} h: resident set after each window (2 shared cores: wall times vary)",
+          flush=True)
+    print(f"before: RSS {_rss_mb():.0f} MB", flush=True)
+    curve = []
+    c0, t0 = time.process_time(), time.perf_counter()
+
+    def on_window(w, info):
+        curve.append((w, info["t_s"], info["rss_mb"], time.perf_counter() - t0, time.process_time() - c0))
+        if w % every == 0:
+            print(f"window {w:4d}  day {info['t_s'] / 86400.0:6.2f}  RSS {info['rss_mb']:7.1f} MB  "
+                  f"wall {curve[-1][3]:7.1f} s  cpu {curve[-1][4]:7.1f} s", flush=True)
+
+    cfg = SmootherConfig(method="fixed-lag", window_s=window_h * 3600.0, lag_s=lag_h * 3600.0)
+    sol = smooth_ins_output_stream(log_path, cfg, InsOutputOptions(), on_window=on_window)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rss = np.array([c[2] for c in curve])
+    n = len(rss)
+    half = rss[n // 2:]
+    slope = float(np.polyfit(np.arange(len(half)), half, 1)[0]) if len(half) > 2 else float("nan")
+    s = sol.summary
+    print(f"done: {n} windows, {s['nodes']} nodes, wall {wall:.1f} s, cpu {cpu:.1f} s "
+          f"({1000.0 * cpu / max(n, 1):.0f} ms cpu a window); RSS after window 1 {rss[0]:.0f} MB, after the last "
+          f"{rss[-1]:.0f} MB, min/max after window 1 {rss[1:].min() if n > 1 else rss[0]:.0f}/"
+          f"{rss[1:].max() if n > 1 else rss[0]:.0f} MB, slope over the second half {slope:+.3f} MB a window; "
+          f"process peak {_peak_mb():.0f} MB (with the assembled solution)")
+    print(f"fit ok {s['fit']['ok']} (chi2/dof {s['fit']['cost_per_dof']:.2f}, {s['fit']['segments']['failed']} of "
+          f"{s['fit']['segments']['n']} segments fail), converged {s['converged']}, windows failing their own test "
+          f"{s['fixed_lag']['windows_failed']}, time split {json.dumps({k: round(v, 1) for k, v in s['time_s'].items()})}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="24 h accuracy, no 30-day run")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--tmp", default="/tmp/bench_ins_output")
     ap.add_argument("--days30", default=None, help="path of the 30-day log (simulated if missing)")
-    ap.add_argument("--part", choices=["all", "month", "fixedlag"], default="all",
+    ap.add_argument("--part", choices=["all", "month", "fixedlag", "fixedlag90"], default="all",
                     help="month: the 30-day read and smooth in subprocesses; fixedlag: RSS along solver.fixed_lag "
                          "over the INS-output problem of --days30 (issue 13)")
     ap.add_argument("--window", type=float, default=24.0, help="with --part fixedlag: window, h")
     ap.add_argument("--lag", type=float, default=12.0, help="with --part fixedlag: lag, h")
     ap.add_argument("--every", type=int, default=5, help="with --part fixedlag: print RSS every N windows")
     ap.add_argument("--base", default=None, help="with --part month: a checkout of other code to run alike")
+    ap.add_argument("--days", type=float, default=90.0, help="with --part fixedlag90: voyage length, days")
+    ap.add_argument("--long", default=None, help="with --part fixedlag90: the long log (simulated if missing)")
     a = ap.parse_args()
     tmp = Path(a.tmp)
     tmp.mkdir(parents=True, exist_ok=True)
@@ -333,6 +376,15 @@ def main() -> None:
         if not p.exists():
             simulate(scenario("semi_analytic", 24.0 * 30, 1.0), p)
         month(p, Path(a.base) if a.base else None)
+        return
+    if a.part == "fixedlag90":
+        p = Path(a.long) if a.long else tmp / f"sa_{a.days:g}d.mcap"
+        if not p.exists():
+            t0, c0 = time.perf_counter(), time.process_time()
+            simulate(scenario("semi_analytic", 24.0 * a.days, 1.0), p)
+            print(f"(simulated {a.days:g} d in {time.perf_counter() - t0:.0f} s wall, {time.process_time() - c0:.0f} s "
+                  f"cpu)", flush=True)
+        fixed_lag_stream_curve(p, a.window, a.lag, a.every)
         return
     if a.part == "fixedlag":
         fixed_lag_curve(Path(a.days30) if a.days30 else tmp / "sa_30d.mcap", a.window, a.lag, a.every)

@@ -433,8 +433,6 @@ class WindowStart:
     free_azimuth0_rad : a free-azimuth platform's angle at the window's first record.
     current, damping_log, clock : the first window's current model, log kind and whether the fixes'
         clock offset is estimated (None: decided from this window's data).
-    aid_split_s : the window's cut time, or None: log and heading records before it attach to the
-        nodes before it (which the window makes final; the next window starts there).
     prior : the marginal of the windows before, or None (the first window: the initial priors).
     t_first_node_s : the window's first node time (its output may start earlier, so that the
         sub-step means and accelerations at that node are the voyage's); None: the first record.
@@ -450,7 +448,6 @@ class WindowStart:
     current: str | None = None
     damping_log: str | None = None
     clock: bool | None = None
-    aid_split_s: float | None = None
     prior: CarriedPrior | None = None
     t_first_node_s: float | None = None
     pre_node_t_s: NDArray | None = None
@@ -706,12 +703,6 @@ class InsOutputProblem:
         t = self.nav["t"]
         ok = (np.abs(nt[node] - t_meas) <= 0.5 * self.opts.node_interval_s + 1e-6) & (t_meas >= t[0]) & \
             (t_meas <= t[-1])
-        split = None if self.start is None else self.start.aid_split_s
-        if split is not None:
-            # a fixed-lag window: what lies before its cut node's time is final with the nodes before
-            # that node (the next window, which starts there, does not see it)
-            c = int(np.searchsorted(nt, split - 1e-9))
-            node = np.where((t_meas < split - 1e-9) & (node >= c) & (c > 0), c - 1, node)
         return node, ok
 
     def _eff_sigma(self, sig: NDArray, cnt: NDArray, span_s: float) -> NDArray:

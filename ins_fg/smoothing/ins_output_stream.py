@@ -139,11 +139,13 @@ class _MemorySource:
 
 
 def _trim(sub: VoyageLog, t_cut: float | None, t_prev: float | None, hi_s: float, has_reset: bool,
-          last_hint: bool, lead_s: float = 0.0) -> tuple[VoyageLog, bool]:
+          last_hint: bool, lead_s: float = 0.0, t_aid: float | None = None) -> tuple[VoyageLog, bool]:
     """A window's log: ``/ins/nav`` from ``lead_s`` before the cut node of the window before
-    (``t_cut``; None: the first window) to ``hi_s``; fixes after that window's last final record (``t_prev``); log,
-    heading and reset records from the cut on; none of them past the window's last output
-    record unless the window is the voyage's last. Returns the log and whether it is the last."""
+    (``t_cut``; None: the first window) to ``hi_s``; fixes after that window's last final output
+    record (``t_prev``); log and heading records after ``t_aid`` (the midpoint between the cut
+    node and the node before it: those nearer the cut node); resets after the cut; none of them
+    past the window's last output record unless the window is the voyage's last. Returns the log
+    and whether it is the last."""
     nav = sub.nav.get("/ins/nav")
     if nav is None or len(nav) < 2:
         return sub, True
@@ -164,10 +166,11 @@ def _trim(sub: VoyageLog, t_cut: float | None, t_prev: float | None, hi_s: float
         sub.fixes = {k: v[m] for k, v in sub.fixes.items()}
     for topic in ("/log", "/heading", "/ins/reset"):
         if topic in sub.json_topics:
-            strict = topic == "/ins/reset"  # a reset at the cut time is in the interval before it
+            # a reset at the cut time is in the interval before it; an aid record half-way between
+            # two nodes goes to the earlier (InsOutputProblem._aid_nodes)
+            lo_t = None if t_cut is None else t_cut if topic == "/ins/reset" else t_aid
             sub.json_topics[topic] = [r for r in sub.json_topics[topic]
-                                      if (t_cut is None or (r["t_s"] > t_cut if strict else r["t_s"] >= t_cut - 1e-9))
-                                      and r["t_s"] <= top]
+                                      if (lo_t is None or r["t_s"] > lo_t) and r["t_s"] <= top]
     if has_reset:
         sub.json_topics.setdefault("/ins/reset", [])
     return sub, last
@@ -400,7 +403,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             hi_s = carry["t_cut"] + W
             lead = _lead_s(state["opts"])
             sub = src.read(carry["t_cut"] - lead - READ_MARGIN_S, hi_s + READ_MARGIN_S)
-            sub, last = _trim(sub, carry["t_cut"], carry["t_prev"], hi_s, has_reset, False, lead)
+            sub, last = _trim(sub, carry["t_cut"], carry["t_prev"], hi_s, has_reset, False, lead, carry["t_aid"])
         read_s = time.perf_counter() - t_r
         nav = sub.nav.get("/ins/nav")
         if carry is not None and (nav is None or len(nav) < 2):
@@ -439,11 +442,10 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             nfx = src.n_fixes()
             start = WindowStart(t_origin_s=float(nv.t_s[i0]), lat0_rad=float(np.radians(nv.lat_deg[i0])),
                                 lon0_rad=float(np.radians(nv.lon_deg[i0])),
-                                clock=None if nfx is None else bool(o.clock_offset_sigma_s > 0 and nfx >= 3),
-                                aid_split_s=t_cut)
+                                clock=None if nfx is None else bool(o.clock_offset_sigma_s > 0 and nfx >= 3))
         else:
             start = WindowStart(begin["t_origin_s"], begin["lat0_rad"], begin["lon0_rad"], carry["free_azimuth0_rad"],
-                                begin["current"], begin["damping_log"], begin["clock"], t_cut,
+                                begin["current"], begin["damping_log"], begin["clock"],
                                 CarriedPrior(**carry["prior"]), carry["t_cut"], carry["pre_node_t_s"], carry["C_ew0"])
         t_a = time.perf_counter()
         pb = InsOutputProblem(sub, cfg, o, start)
@@ -519,6 +521,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             lead = _lead_s(state["opts"])
             nt = pb.node_t
             state["carry"] = {"t_cut": float(pb.node_t[cut]), "t_prev": t_prev,
+                              "t_aid": 0.5 * float(nt[cut - 1] + nt[cut]),
                               "pre_node_t_s": np.array(nt[(nt >= nt[cut] - lead - 1e-9) & (nt < nt[cut] - 1e-9)]),
                               "free_azimuth0_rad": _free_azimuth_at(pb, cut), "pending": parts["pending"],
                               "C_ew0": np.array(pb._node_frames(np.array([cut]))[0][0]),
