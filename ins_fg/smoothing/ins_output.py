@@ -470,6 +470,9 @@ class InsOutputProblem:
 
     linear = True
     """Every residual is affine in the state: the solver solves once (and reweights)."""
+    start: WindowStart | None = None
+    """A fixed-lag window's place in its voyage (None: the whole log; subclasses that build their
+    own state, :class:`~.esg.EsgProblem`, keep it so)."""
 
     def __init__(self, log: VoyageLog, cfg: Any, opts: InsOutputOptions, start: WindowStart | None = None) -> None:
         self.cfg = cfg
