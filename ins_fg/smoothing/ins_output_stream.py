@@ -14,8 +14,16 @@ node that stays and on the static drift parameters (:class:`~.ins_output.Carried
 window starts at that node. The problem is linear, so each window's solution is exact for the data
 it holds; a node differs from the batch's only by the fixes and aids after the window's end.
 
-Each measurement is final in exactly one window: log and heading records before a window's cut
-time attach to the nodes before it, fixes and resets up to it to the intervals before it.
+A window's problem is the voyage's over its span: the error model's time origin and the inertial
+platforms' alignment frame are the voyage's first output record, the node and sub-step grids run
+from it, the wander frame (the error state's axes) and a free-azimuth platform's angle are carried
+from the cut node, the output is read from two sub-steps before the first node (the sub-step mean
+velocity and the acceleration there are the batch's), and the drift model, current model and clock
+offset are the first window's. Each measurement is final in exactly one window: a fix, an aid
+record (nearest node) or a reset is the later window's when it belongs to the cut node or after.
+With least squares (``robust = "none"``) the last window's nodes and the static parameters equal
+the batch's to 1e-6 of their sigma (tests/test_ins_output_fixed_lag.py); with the robust kernel
+each window reweights its own fixes, and the last window stays within a few hundredths of a sigma.
 
 The summary's fit is the sum, over the windows, of the chi-square of the rows each window made
 final (per topic, per row; the segments between used fixes across window seams too), judged
