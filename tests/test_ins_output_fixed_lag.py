@@ -185,3 +185,25 @@ def test_cli_fixed_lag_of_an_ins_output_log(voyage, tmp_path):
     assert s["fit"]["status"] == "good" and s["converged"] is True
     back = mcap_log.read_log(out, with_imu=False)
     assert "/solution/nav" in back.nav and len(back.json_topics["/solution/ins_errors"]) == s["nodes"]
+
+
+def test_geometric_free_azimuth_windows_are_the_voyages(tmp_path):
+    """A geometric INS (its gyros fixed in inertial space from the voyage's alignment) with a
+    free-azimuth accelerometer platform: each window keeps the voyage's alignment frame, time
+    origin and azimuth angle, so the last window again equals the batch (least squares)."""
+    p = tmp_path / "g.mcap"
+    sc = scenario(voyage={"duration_h": 10.0, **ROUTE},
+                  ins={"type": "geometric", "azimuth": "free", "rate_hz": 1.0, "nav_rate_hz": 0.1},
+                  gyro={"model": "floated", "bias_sigma_degph": 0.007}, accel={"bias_sigma_ug": 30.0},
+                  fixes={"enabled": True, "interval_h": 2.0, "sigma_m": 30.0},
+                  reset={"at_fixes": True, "kind": "position", "gate_m": 1e6})
+    simulate(dataclasses.replace(sc, seed=7), p)
+    cfg = SmootherConfig(robust="none")
+    b = smooth(str(p), cfg)
+    f = smooth(str(p), dataclasses.replace(cfg, **FL))
+    assert f.summary["ins_type"] == "geometric" and f.summary["azimuth"] == "free"
+    last = b.t_s >= f.summary["fixed_lag"]["windows_fit"][-1]["t0_s"]
+    for k in ("dr_ned_m", "phi_ned_arcsec"):
+        e = np.abs(f.ins_errors[k] - b.ins_errors[k]) / _sigmas(b, k)
+        assert np.max(e[last]) < 1e-6, k
+        assert 1e-3 < np.max(e) < 2.0, k
