@@ -495,7 +495,8 @@ class InsOutputProblem:
         self.t_origin_s = float(t_org)
         # a fixed-lag window's output starts before its first node (the sub-step means and the
         # acceleration there are then the voyage's)
-        i0 = 0 if start is None or start.t_first_node_s is None else int(np.searchsorted(t, start.t_first_node_s - 1e-9))
+        i0 = 0 if start is None or start.t_first_node_s is None else \
+            int(np.searchsorted(t, start.t_first_node_s - 1e-9))
         if i0 >= len(t) - 1:
             raise InsOutputError(f"{log.path}: the /ins/nav record is too short to smooth")
         k0 = np.floor((t[i0] - t_org) / o.node_interval_s + 1e-9)
@@ -542,7 +543,8 @@ class InsOutputProblem:
                                  origin_lat_lon_rad=None if start is None else (start.lat0_rad, start.lon0_rad),
                                  free_azimuth0_rad=0.0 if start is None else self._free_azimuth_g0(t[g_idx], nav, g_idx,
                                                                                                     node_in_g[0]),
-                                 C_ew_at=None if start is None or start.C_ew0 is None else (int(node_in_g[0]), start.C_ew0))
+                                 C_ew_at=None if start is None or start.C_ew0 is None else
+                                 (int(node_in_g[0]), start.C_ew0))
         # aids
         self.log_recs = log.json_topics.get("/log") if cfg.use_log else None
         log_kind = self.log_recs[0].get("kind", "em") if self.log_recs else None

@@ -17,9 +17,9 @@ it holds; a node differs from the batch's only by the fixes and aids after the w
 A window's problem is the voyage's over its span: the error model's time origin and the inertial
 platforms' alignment frame are the voyage's first output record, the node and sub-step grids run
 from it, the wander frame (the error state's axes) and a free-azimuth platform's angle are carried
-from the cut node, the output is read from two sub-steps before the first node (the sub-step mean
-velocity and the acceleration there are the batch's), and the drift model, current model and clock
-offset are the first window's. Each measurement is final in exactly one window: a fix, an aid
+from the cut node, the output is read from two sub-steps and three output intervals before the
+first node (the sub-step mean velocity and the acceleration there are the batch's), and the drift
+model, current model and clock offset are the first window's. Each measurement is final in exactly one window: a fix, an aid
 record (nearest node) or a reset is the later window's when it belongs to the cut node or after.
 With least squares (``robust = "none"``) the last window's nodes and the static parameters equal
 the batch's to 1e-6 of their sigma (tests/test_ins_output_fixed_lag.py); with the robust kernel
@@ -409,7 +409,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             sub, last = _trim(sub, None, None, hi_s, has_reset, False)
         else:
             hi_s = carry["t_cut"] + W
-            lead = _lead_s(state["opts"])
+            lead = _lead_s(state["opts"], state["begin"])
             sub = src.read(carry["t_cut"] - lead - READ_MARGIN_S, hi_s + READ_MARGIN_S)
             sub, last = _trim(sub, carry["t_cut"], carry["t_prev"], hi_s, has_reset, False, lead, carry["t_aid"])
         read_s = time.perf_counter() - t_r
@@ -469,7 +469,8 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             state["opts"] = dataclasses.asdict(pb.opts)
             state["begin"] = begin = {"t_origin_s": start.t_origin_s, "lat0_rad": start.lat0_rad,
                                       "lon0_rad": start.lon0_rad, "current": pb.current_mode,
-                                      "damping_log": pb.damping_log, "clock": bool(pb.clock)}
+                                      "damping_log": pb.damping_log, "clock": bool(pb.clock),
+                                      "nav_dt_s": float(np.median(np.diff(pb.nav["t"])))}
         N = pb.n_nodes
         if last:
             cut = N
@@ -526,7 +527,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
             t_nav = pb.nav["t"]
             t_prev = float(t_nav[pb.node_samp[cut] - 1])
             state["n_fix_before"] += int(np.sum(raw_fix_t <= t_prev)) if n_fix_raw else 0
-            lead = _lead_s(state["opts"])
+            lead = _lead_s(state["opts"], state["begin"])
             nt = pb.node_t
             state["carry"] = {"t_cut": float(pb.node_t[cut]), "t_prev": t_prev,
                               "t_aid": 0.5 * float(nt[cut - 1] + nt[cut]),
@@ -544,10 +545,11 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
         del sub, pb, x, marg, sol
 
 
-def _lead_s(opts: dict) -> float:
-    """How far before its first node a window's output is read: two sub-steps (the mean velocity
-    over a sub-step, and the acceleration from the sub-step points either side), s."""
-    return 2.0 * float(opts["substep_s"]) + 2.0
+def _lead_s(opts: dict, begin: dict) -> float:
+    """How far before its first node a window's output is read: two sub-steps and three output
+    intervals (the mean velocity over a sub-step, the acceleration from the sub-step points either
+    side, and the output records those need when they are sparser than the sub-steps), s."""
+    return 2.0 * float(opts["substep_s"]) + 3.0 * float(begin["nav_dt_s"]) + 2.0
 
 
 def path_of(src) -> str:
