@@ -46,7 +46,12 @@ FL = dict(method="fixed-lag", window_s=3 * 3600.0, lag_s=1.5 * 3600.0)
 @pytest.fixture(scope="module")
 def pair(voyage):
     cfg = SmootherConfig(robust="none")
-    return smooth(str(voyage), cfg), smooth(str(voyage), dataclasses.replace(cfg, **FL))
+    stages.clear()
+    f = smooth(str(voyage), dataclasses.replace(cfg, **FL), progress=lambda *a: stages.append(a))
+    return smooth(str(voyage), cfg), f
+
+
+stages: list = []
 
 
 SIGMA = {"dr_ned_m": "dr_sigma_ned_m", "dv_ned_mps": "dv_sigma_ned_mps", "phi_ned_arcsec": "phi_sigma_ned_arcsec",
@@ -106,6 +111,10 @@ def test_every_measurement_counts_once_and_the_fit_is_summed(pair):
     assert sum(w["nodes"] for w in wf) == sf["nodes"]
     assert sf["fixed_lag"]["adaptation"] == "first window only"
     assert len(f.fixes["t_s"]) == len(b.fixes["t_s"]) and f.fixes["used"].all()
+    # the progress callback (the CLI's line on a terminal) hears every window, the last as done
+    win = [a for a in stages if a[0] == "fixed-lag window"]
+    assert [a[1] for a in win] == list(range(1, sf["fixed_lag"]["windows"] + 1))
+    assert win[-1][2] == win[-1][1] and stages[-1][0] == "done"
 
 
 def test_robust_fixed_lag_is_close_to_the_batch(voyage, pair):
