@@ -15,6 +15,7 @@ from helpers import scenario
 from ins_fg import smooth
 from ins_fg.io import mcap_log
 from ins_fg.simulate import simulate
+from ins_fg import smoother
 from ins_fg.smoother import SmootherConfig
 from ins_fg.smoothing import ins_output_stream as ios
 
@@ -47,7 +48,7 @@ FL = dict(method="fixed-lag", window_s=3 * 3600.0, lag_s=1.5 * 3600.0)
 def pair(voyage):
     cfg = SmootherConfig(robust="none")
     stages.clear()
-    f = smooth(str(voyage), dataclasses.replace(cfg, **FL), progress=lambda *a: stages.append(a))
+    f = smoother.smooth(str(voyage), dataclasses.replace(cfg, **FL), progress=lambda *a: stages.append(a))
     return smooth(str(voyage), cfg), f
 
 
