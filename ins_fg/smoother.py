@@ -174,10 +174,13 @@ def _pick_problem(log: VoyageLog, cfg: SmootherConfig):
 
     def run(log: VoyageLog, cfg: SmootherConfig, wall0: float, read_s: float) -> Solution:
         from .smoothing.ins_output import InsOutputOptions, smooth_ins_output
+        from .smoothing.ins_output_stream import smooth_ins_output_stream
 
         over = dict(cfg.ins_output)
         if ins_type is not None:
             over["ins_type"] = ins_type
+        if cfg.method == "fixed-lag":  # a log in memory (or streaming = false): its windows are sliced
+            return smooth_ins_output_stream(log, cfg, InsOutputOptions.from_dict(over), wall0)
         return smooth_ins_output(log, cfg, InsOutputOptions.from_dict(over), wall0, read_s)
 
     return run, kind

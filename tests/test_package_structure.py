@@ -115,6 +115,8 @@ def _rank(name: str) -> int | None:
         return 2
     if name in ("ins_fg.smoothing.dispatch", "ins_fg.smoothing.dead_reckoning", "ins_fg.smoothing.streaming"):
         return 4  # picks or drives a problem: above them all
+    if name == "ins_fg.smoothing.ins_output_stream":
+        return 4.5  # drives the INS-output problem over fixed-lag windows (the stream's fingerprint, the pick)
     if name == "ins_fg.smoothing.esg":
         return 3.5  # the ESG problem extends the INS-output one (through its public names)
     if name.startswith("ins_fg.smoothing."):

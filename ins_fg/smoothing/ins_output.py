@@ -1255,8 +1255,9 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
         use_log, use_heading, max_iterations).
     opts : InsOutputOptions, the INS-output settings.
 
-    With ``cfg.method = "fixed-lag"`` the log is smoothed in windows of ``cfg.window_s``
-    (:func:`.ins_output_stream.smooth_ins_output_stream`, which reads a log path window by window).
+    This is the batch: ``cfg.method = "fixed-lag"`` is run by :func:`ins_fg.smooth` (through
+    :func:`.ins_output_stream.smooth_ins_output_stream`); here it is solved as a batch, with a
+    warning that says so.
 
     Returns
     -------
@@ -1266,10 +1267,6 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
     """
     wall0 = time.perf_counter() if wall0 is None else wall0
     opts = opts or InsOutputOptions()
-    if getattr(cfg, "method", "batch") == "fixed-lag":
-        from .ins_output_stream import smooth_ins_output_stream
-
-        return smooth_ins_output_stream(log, cfg, opts, wall0)
     t_a = time.perf_counter()
     pb = InsOutputProblem(log, cfg, opts)
     stats = sv.new_stats()
@@ -1279,7 +1276,7 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
     x, marg, used = solve(pb, cfg, stats)
     fit0 = fit_status(pb, x, used)
     adapted = None
-    if pb.opts.adapt and _misfit(fit0["fit"]) and len(pb.fixes["node"]) >= 3:
+    if pb.opts.adapt and misfit(fit0["fit"]) and len(pb.fixes["node"]) >= 3:
         ft = pb.fixes["t_s"]
         tau_h = max(2.0 * float(np.median(np.diff(ft))) / HOUR, 0.25)
         base = pb.opts.gyro_bias_sigma_degph
@@ -1294,9 +1291,12 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
             for k in ("iterations", "build_s", "graph_s", "solve_s", "marginals_s"):
                 stats[k] = stats.get(k, 0.0) + st2.get(k, 0.0)
             stats["converged"] = st2["converged"]
-            if not _misfit(f2["fit"]):
+            if not misfit(f2["fit"]):
                 break
     sol = make_solution(pb, x, marg, used, stats, wall0)
+    if getattr(cfg, "method", "batch") == "fixed-lag":
+        sol.summary["warnings"].insert(0, "method = 'fixed-lag' asked of smooth_ins_output, which solves the batch: "
+                                       "ins_fg.smooth runs the fixed lag (ins_output_stream)")
     if adapted is not None:
         s = sol.summary
         s["fit_assumed_model"] = fit0["fit"]
@@ -1309,7 +1309,9 @@ def smooth_ins_output(log: VoyageLog, cfg: Any, opts: InsOutputOptions | None = 
     return sol
 
 
-def _misfit(fit: dict) -> bool:
+def misfit(fit: dict) -> bool:
+    """Whether a fit calls for the drift model's adaptation: a poor fit, or more than 10 % of the
+    segments between fixes failing their test."""
     seg = fit["segments"]
     return (not fit["ok"]) or (seg["n"] > 0 and seg["failed"] > 0.1 * seg["n"])
 
@@ -1472,6 +1474,6 @@ def _inputs_at(pb: InsOutputProblem, k: NDArray) -> em.TrajectoryInputs:
 
 
 __all__ = ["InsOutputOptions", "InsOutputProblem", "InsOutputError", "smooth_ins_output", "fit_status",
-           "fit_parts", "fit_verdict", "CarriedPrior", "WindowStart",
+           "fit_parts", "fit_verdict", "misfit", "CarriedPrior", "WindowStart",
            "scenario_of", "nav_arrays", "window_mean", "C_nb_at", "C_eb_at",
            "log_ins_type", "NAV_TYPES"]

@@ -60,7 +60,7 @@ from ..log_checks import check_log
 from ..units import HOUR
 from . import solver as sv
 from .config import SmootherConfig, SmootherError
-from .ins_output import (CarriedPrior, InsOutputOptions, InsOutputProblem, WindowStart, _misfit, fit_parts,
+from .ins_output import (CarriedPrior, InsOutputOptions, InsOutputProblem, WindowStart, misfit, fit_parts,
                          fit_status, fit_verdict, make_solution, solve)
 from .streaming import fingerprint
 
@@ -269,7 +269,7 @@ def _adapt_first(pb: InsOutputProblem, x, marg, used, stats: dict, sub: VoyageLo
     times the constant drift's sigma) until it passes. Returns the problem, solution and what
     was adapted (None: nothing) with the assumed model's fit."""
     fit0 = fit_status(pb, x, used)
-    if not (pb.opts.adapt and _misfit(fit0["fit"]) and len(pb.fixes["node"]) >= 3):
+    if not (pb.opts.adapt and misfit(fit0["fit"]) and len(pb.fixes["node"]) >= 3):
         return pb, x, marg, used, None, None
     ft = pb.fixes["t_s"]
     tau_h = max(2.0 * float(np.median(np.diff(ft))) / HOUR, 0.25)
@@ -287,7 +287,7 @@ def _adapt_first(pb: InsOutputProblem, x, marg, used, stats: dict, sub: VoyageLo
         for k in ("iterations", "build_s", "graph_s", "solve_s", "marginals_s"):
             stats[k] = stats.get(k, 0.0) + st2.get(k, 0.0)
         stats["converged"] = st2["converged"]
-        if not _misfit(f2["fit"]):
+        if not misfit(f2["fit"]):
             break
     return pb, x, marg, used, adapted, fit0["fit"]
 
@@ -533,7 +533,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
                               "t_aid": 0.5 * float(nt[cut - 1] + nt[cut]),
                               "pre_node_t_s": np.array(nt[(nt >= nt[cut] - lead - 1e-9) & (nt < nt[cut] - 1e-9)]),
                               "free_azimuth0_rad": _free_azimuth_at(pb, cut), "pending": parts["pending"],
-                              "C_ew0": np.array(pb._node_frames(np.array([cut]))[0][0]),
+                              "C_ew0": np.array(pb.inp.C_ew[int(np.searchsorted(pb.g_idx, pb.node_samp[cut]))]),
                               "prior": {"A_n": np.array(mp.A_n), "A_s": np.array(mp.A_s), "b": np.array(mp.b),
                                         "X_lin": np.array(x[0][cut]), "th_lin": np.array(x[1])}}
         state["window"] = w + 1
