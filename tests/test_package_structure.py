@@ -109,7 +109,7 @@ def _rank(name: str) -> int | None:
     """The layer of a module: it may import only modules of a lower layer (None: not layered)."""
     if name == "factors" or name.startswith("factors."):
         return 0
-    if name == "ins_fg.smoothing.config":
+    if name in ("ins_fg.smoothing.config", "ins_fg.smoothing.chi_square"):
         return 1
     if name in ("ins_fg.smoothing.solver", "ins_fg.smoothing.aiding", "ins_fg.smoothing.solution"):
         return 2
