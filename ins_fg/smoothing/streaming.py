@@ -36,7 +36,8 @@ import numpy as np
 
 from .. import progress as prog
 from ..io.atomic import atomic_open
-from ..io.mcap_log import VoyageLog, log_end_ns, read_log
+from ..io.indexed_log import IndexedLog
+from ..io.mcap_log import VoyageLog, read_log
 from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
@@ -230,7 +231,8 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         state = _load_state(cdir, fp, path)
     store = _Store(cdir)
     W, lag = cfg.window_s, cfg.lag_s
-    end_ns = log_end_ns(path)  # for the progress line's estimate of the window count
+    ix = IndexedLog(path)  # the summary parsed once, not at every window's read
+    end_ns = ix.end_ns  # for the progress line's estimate of the window count
     if state is None:
         state = {"version": CHECKPOINT_VERSION, "fingerprint": fp, "log_path": str(path), "window": 0,
                  "carry": None, "pieces": [], "stats": {k: 0 for k in _STATS}, "windows": [], "done": False,
@@ -242,7 +244,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         t_r = time.perf_counter()
         if carry is None:
             # the first window: to its first node (found in the first span read) + window_s
-            sub = read_log(path, topics=list(STREAM_TOPICS) + ["/ins/nav"], time_range_s=(-1e9, W + FIRST_SPAN_S))
+            sub = ix.read(list(STREAM_TOPICS) + ["/ins/nav"], (-1e9, W + FIRST_SPAN_S))
             t0 = _first_node_ns(sub, cfg)
             if t0 is not None and t0 / 1e9 > FIRST_SPAN_S:
                 raise SmootherError(f"{path}: the record starts {t0 / 1e9:.0f} s after the log's start time; the "
@@ -253,7 +255,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         else:
             lo_s = carry["t0_ns"] / 1e9
             hi_ns = carry["t0_ns"] + int(round(W * 1e9))
-            sub = read_log(path, topics=list(STREAM_TOPICS), time_range_s=(lo_s - 1.0, hi_ns / 1e9 + 1.0))
+            sub = ix.read(list(STREAM_TOPICS), (lo_s - 1.0, hi_ns / 1e9 + 1.0))
             sub = _window_log(sub, carry["t0_ns"], carry["t_cut_s"], carry["dt_nom_s"], hi_ns)
         hi_s = hi_ns / 1e9
         read_s = time.perf_counter() - t_r
@@ -371,7 +373,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         if on_window is not None:
             on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N})
         del sub, p, prob, x, M, sol
-    return _assemble(state, store, cfg, wall0, add_checks)
+    return _assemble(state, store, cfg, wall0, add_checks, ix.start_ns)
 
 
 def _rss_mb() -> float | None:
@@ -386,8 +388,10 @@ def _rss_mb() -> float | None:
     return None
 
 
-def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add_checks=None) -> Solution:
-    """The Solution from the windows' final nodes and bookkeeping."""
+def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add_checks=None,
+              start_ns: int | None = None) -> Solution:
+    """The Solution from the windows' final nodes and bookkeeping (``start_ns``: the voyage start
+    of the log's metadata, if known)."""
     pieces = store.load(state["pieces"])
     arrs = {}
     for k in _ARRAYS:
@@ -453,7 +457,8 @@ def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add
         summary["log_checks_note"] = ("log_checks sums the windows' counts; the windows overlap by lag_s, so a "
                                       "fault in an overlap is counted in each (rejected and measurements count "
                                       "it once)")
-    start_ns = read_log(state["log_path"], topics=[], with_imu=False).start_ns
+    if start_ns is None:
+        start_ns = read_log(state["log_path"], topics=[], with_imu=False).start_ns
     sol = Solution(**arrs, summary=summary, start_ns=start_ns)
     finish_summary(sol.summary, wall0)
     return sol
