@@ -5,8 +5,12 @@ Parts (``--part``, default ``simulate,fixed-lag``):
 
 * ``simulate``: ``ins-fg simulate default`` for ``--days`` days at ``--rate`` Hz with fixes every
   ``--fix-interval`` (no resets; the default scenario's EM log and gyrocompass), into ``--dir``.
-* ``fixed-lag``: the streamed fixed-lag smoother on that log (``--window``, ``--lag``), in a
-  child process; the child reports its resident set after every window (the memory curve).
+* ``fixed-lag``: the streamed fixed-lag smoother on that log (``--window``, ``--lag``; default
+  6 h and 1 h, the smoother's defaults), in a child process; the child reports after every window
+  its resident set (the memory curve), its CPU time and the wall time. ``--windows N`` stops it
+  after N windows and projects the whole run from the CPU and wall time per voyage hour of the
+  windows after the first. ``--tree DIR`` runs another source tree's smoother (e.g. a git
+  worktree of an older commit: before and after in one run); ``--repeat-trees`` alternates.
 * ``batch``: ``ins-fg smooth`` (batch) on the same log, in a child process.
 
 Every child runs under a resident-set guard: the parent reads its ``VmRSS`` every second and
@@ -36,9 +40,18 @@ from ins_fg.smoother import SmootherConfig
 from ins_fg.smoothing import streaming
 wall0 = time.perf_counter()
 cfg = SmootherConfig(method="fixed-lag", window_s={window}, lag_s={lag}, checkpoint_dir={ckpt!r})
+class Enough(Exception):
+    pass
 def hook(w, info):
-    print(f"WINDOW {{w}} {{info['t_s']:.1f}} {{info['rss_mb']:.1f}} {{time.perf_counter() - wall0:.1f}}", flush=True)
-sol = streaming.smooth_raw_imu_stream({log!r}, cfg, wall0, on_window=hook)
+    print(f"WINDOW {{w}} {{info['t_s']:.1f}} {{info['rss_mb']:.1f}} {{time.perf_counter() - wall0:.2f}} "
+          f"{{time.process_time():.2f}}", flush=True)
+    if {windows} and w + 1 >= {windows}:
+        raise Enough
+try:
+    sol = streaming.smooth_raw_imu_stream({log!r}, cfg, wall0, on_window=hook)
+except Enough:
+    print("STOPPED after {windows} windows", flush=True)
+    raise SystemExit(0)
 sol.to_mcap({out!r})
 import json
 s = sol.summary
@@ -59,13 +72,13 @@ def _status(pid: int) -> dict:
     return out
 
 
-def run_child(cmd: list[str], limit_mb: float, log_path: Path, every_s: float = 1.0) -> dict:
+def run_child(cmd: list[str], limit_mb: float, log_path: Path, every_s: float = 1.0, pythonpath: Path = ROOT) -> dict:
     """Run ``cmd``; sample its resident set; kill it above ``limit_mb``. Returns wall time, exit
     status, peak RSS (MiB), the RSS samples ``[(t_s, rss_mb)]`` and its stdout lines."""
     t0 = time.perf_counter()
     with open(log_path, "w") as logf:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=logf, text=True, cwd=ROOT,
-                                env={**os.environ, "PYTHONPATH": str(ROOT)})
+                                env={**os.environ, "PYTHONPATH": str(pythonpath)})
         os.set_blocking(proc.stdout.fileno(), False)
         samples, lines, hwm, killed = [], [], 0.0, False
         buf = ""
@@ -99,17 +112,72 @@ def run_child(cmd: list[str], limit_mb: float, log_path: Path, every_s: float = 
             "lines": lines}
 
 
+def fixed_lag_run(a, tree: Path, log: Path, d: Path, tag: str, limit: float) -> dict:
+    """One streamed fixed-lag child of source tree ``tree``: its windows ``(index, end of the
+    final span s, RSS MiB, wall s, CPU s)``, summary, and the projection of the whole run."""
+    code = FIXED_LAG_CHILD.format(root=str(tree), window=a.window, lag=a.lag, ckpt=a.checkpoint, log=str(log),
+                                  out=str(d / f"fixed_lag_{tag}.mcap"), windows=int(a.windows))
+    r = run_child([PY, "-c", code], limit, d / f"fixed_lag_{tag}.log", pythonpath=tree)
+    curve = [tuple(float(x) for x in ln.split()[1:]) for ln in r["lines"] if ln.startswith("WINDOW")]
+    summ = next((json.loads(ln[8:]) for ln in r["lines"] if ln.startswith("SUMMARY ")), None)
+    out = {**{k: v for k, v in r.items() if k not in ("lines",)}, "windows": curve, "summary": summ,
+           "window_s": a.window, "lag_s": a.lag}
+    if len(curve) >= 3:
+        (_, t_a, _, w_a, c_a), (_, t_b, _, w_b, c_b) = curve[0], curve[-1]
+        hours = (t_b - t_a) / 3600.0
+        end_h = _log_hours(log)
+        out["after_first"] = {"windows": len(curve) - 1, "voyage_h": hours, "cpu_s_per_window": (c_b - c_a) / (len(curve) - 1),
+                              "wall_s_per_window": (w_b - w_a) / (len(curve) - 1),
+                              "cpu_s_per_voyage_h": (c_b - c_a) / hours, "wall_s_per_voyage_h": (w_b - w_a) / hours}
+        if end_h is not None:
+            rest = end_h - t_b / 3600.0
+            out["projected_whole_run"] = {"log_h": end_h, "cpu_s": c_b + rest * (c_b - c_a) / hours,
+                                          "wall_s": w_b + rest * (w_b - w_a) / hours}
+    return out
+
+
+def _log_hours(log: Path) -> float | None:
+    """The log's span, h (its summary's last message time against the metadata's start)."""
+    sys.path.insert(0, str(ROOT))
+    from ins_fg.io.mcap_log import log_end_ns, log_start_ns
+
+    s, e = log_start_ns(log), log_end_ns(log)
+    return None if s is None or e is None else (e - s) / 3.6e12
+
+
+def report_run(r: dict, tag: str, every: int) -> None:
+    curve = r["windows"]
+    print(f"fixed-lag {tag} [{r.get('name', '')}]: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit "
+          f"{r['exit']}, {len(curve)} windows", flush=True)
+    if "after_first" in r:
+        f = r["after_first"]
+        print(f"  after the first window: {f['cpu_s_per_window']:.2f} s CPU and {f['wall_s_per_window']:.2f} s wall a "
+              f"window, {f['cpu_s_per_voyage_h']:.3f} s CPU a voyage hour")
+    if "projected_whole_run" in r:
+        pj = r["projected_whole_run"]
+        print(f"  whole {pj['log_h']:.0f} h log, projected: {pj['cpu_s'] / 60:.1f} min CPU, {pj['wall_s'] / 60:.1f} min wall")
+    print("  window  voyage_h  rss_MiB  wall_s   cpu_s")
+    for i, (w, t, rss, wall, cpu) in enumerate(curve):
+        if i % every == 0 or i == len(curve) - 1:
+            print(f"  {int(w):6d}  {t / 3600:8.1f}  {rss:7.0f}  {wall:6.0f}  {cpu:6.0f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", default="/tmp/ins_fg_month", help="where the logs and results go")
     ap.add_argument("--days", type=float, default=30.0)
     ap.add_argument("--rate", type=float, default=50.0, help="IMU rate, Hz")
     ap.add_argument("--fix-interval", default="1h")
-    ap.add_argument("--window", type=float, default=7200.0, help="fixed-lag window, s")
+    ap.add_argument("--window", type=float, default=21600.0, help="fixed-lag window, s")
     ap.add_argument("--lag", type=float, default=3600.0, help="fixed-lag lag, s")
     ap.add_argument("--part", default="simulate,fixed-lag", help="comma-separated: simulate, fixed-lag, batch")
     ap.add_argument("--log", help="an existing log to smooth (skips simulate)")
     ap.add_argument("--checkpoint", help="fixed-lag checkpoint directory (resumes a stopped benchmark run)")
+    ap.add_argument("--windows", type=int, default=0, help="fixed lag: stop after this many windows (0: all)")
+    ap.add_argument("--tree", action="append", default=None,
+                    help="source tree(s) whose smoother the fixed-lag part runs (default: this one); repeat it to "
+                         "compare trees in one run")
+    ap.add_argument("--repeat-trees", type=int, default=1, help="with several --tree: alternate them this often")
     ap.add_argument("--mem-limit-gb", type=float, default=10.0)
     ap.add_argument("--curve-every", type=int, default=24, help="print the RSS every N windows")
     a = ap.parse_args(argv)
@@ -129,19 +197,16 @@ def main(argv=None) -> int:
         results["simulate"]["log_bytes"] = log.stat().st_size if log.exists() else None
         print(f"simulate {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}", flush=True)
     if "fixed-lag" in parts:
-        code = FIXED_LAG_CHILD.format(root=str(ROOT), window=a.window, lag=a.lag, ckpt=a.checkpoint, log=str(log),
-                                      out=str(d / f"fixed_lag_{tag}.mcap"))
-        r = run_child([PY, "-c", code], limit, d / f"fixed_lag_{tag}.log")
-        curve = [tuple(float(x) for x in ln.split()[1:]) for ln in r["lines"] if ln.startswith("WINDOW")]
-        summ = next((json.loads(ln[8:]) for ln in r["lines"] if ln.startswith("SUMMARY ")), None)
-        results["fixed_lag"] = {**{k: v for k, v in r.items() if k not in ("lines",)}, "windows": curve,
-                                "summary": summ, "window_s": a.window, "lag_s": a.lag}
-        print(f"fixed-lag {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}, "
-              f"{len(curve)} windows", flush=True)
-        print("  window  voyage_h  rss_MiB  wall_s")
-        for i, (w, t, rss, wall) in enumerate(curve):
-            if i % a.curve_every == 0 or i == len(curve) - 1:
-                print(f"  {int(w):6d}  {t / 3600:8.1f}  {rss:7.0f}  {wall:6.0f}")
+        trees = [Path(t).resolve() for t in (a.tree or [str(ROOT)])]
+        runs = []
+        for rep in range(a.repeat_trees if len(trees) > 1 else 1):
+            for tree in trees:
+                name = "new" if tree == ROOT else tree.name
+                r = fixed_lag_run(a, tree, log, d, tag, limit)
+                r.update(tree=str(tree), name=name, repeat=rep)
+                runs.append(r)
+                report_run(r, tag, a.curve_every)
+        results["fixed_lag"] = runs[-1] if len(runs) == 1 else runs
     if "batch" in parts:
         r = run_child([PY, "-m", "ins_fg", "smooth", str(log), "-o", str(d / f"batch_{tag}.mcap"), "--summary",
                        str(d / f"batch_{tag}.json")], limit, d / f"batch_{tag}.log", every_s=2.0)

@@ -110,8 +110,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--imu-grade", metavar="NAME", help="take the IMU noise and bias priors from this sensor grade "
                    "(nav_rlg, tactical, ...; default: the log's own scenario, else nav_rlg)")
     m.add_argument("--dock", metavar="DUR", help="the ship lies at the dock for the first DUR: zero velocity (bare number: seconds)")
-    m.add_argument("--window", metavar="DUR", help="fixed-lag window length (bare number: hours)")
-    m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (bare number: hours)")
+    m.add_argument("--window", metavar="DUR", help="fixed-lag window length (default 6h; bare number: hours)")
+    m.add_argument("--lag", metavar="DUR", help="fixed-lag output lag (default 1h; bare number: hours)")
     m.add_argument("--checkpoint", metavar="DIR", help="fixed lag: store each window's result in DIR and resume from "
                    "it if the run stops (the log and settings must be the same)")
     m.add_argument("-q", "--quiet", action="store_true", help="no progress line (shown only when stderr is a terminal)")

@@ -82,8 +82,9 @@ class SmootherConfig:
     # IMU data gaps
     gap_rate_sigma_dps: float = 1.0
     gap_accel_sigma_mps2: float = 0.5
-    # fixed lag
-    window_s: float = 7200.0
+    # fixed lag: a 6 h window with a 1 h lag reads, preintegrates and solves each sample in 1.2
+    # windows (a 2 h window: in 2), for the same lag of later data behind every output node
+    window_s: float = 21600.0
     lag_s: float = 3600.0
     streaming: bool = True
     """A fixed-lag smooth of a log given by its path reads it window by window (flat memory)."""
