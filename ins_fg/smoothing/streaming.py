@@ -1,8 +1,9 @@
 """Fixed-lag smoothing of a raw-IMU log read window by window: memory flat however long the log.
 
 The log is never held whole. Window by window, :func:`smooth_raw_imu_stream` reads the span of
-the voyage the window covers (``read_log(..., time_range_s=...)``: only the chunks that hold it
-are decompressed), preintegrates it, attaches its aiding, runs the forward filter from the state
+the voyage the window covers (:class:`.io.indexed_log.IndexedLog`: the log's summary is parsed
+once per run, and only the chunks that hold the span are decompressed; a span equals
+``read_log(..., time_range_s=...)`` of it), preintegrates it, attaches its aiding, runs the forward filter from the state
 the window before handed on, and optimises the window (the two stages of the batch smoother).
 The nodes older than ``window_s - lag_s`` are then final: their states and marginal sigmas are
 kept (in memory, or in the checkpoint directory), and they are marginalised into a linear prior
