@@ -12,6 +12,11 @@ Parts (``--part``, default ``simulate,fixed-lag``):
   windows after the first. ``--tree DIR`` runs another source tree's smoother (e.g. a git
   worktree of an older commit: before and after in one run); ``--repeat-trees`` alternates.
 * ``batch``: ``ins-fg smooth`` (batch) on the same log, in a child process.
+* ``accuracy``: the batch and the streamed fixed lag at each ``--accuracy-windows`` pair (window /
+  lag, h; default ``6/1,2/1``) on a log the batch can hold (e.g. 2 days at 50 Hz), in one child:
+  the fixed lag's differences from the batch in units of the batch's sigmas (horizontal position,
+  heading, velocity; max, median, 99th percentile), its sigmas over the batch's, and both RMS
+  errors against ``/truth/nav``.
 
 Every child runs under a resident-set guard: the parent reads its ``VmRSS`` every second and
 stops it (SIGKILL) above ``--mem-limit-gb``; each child's peak (``VmHWM``, ``ru_maxrss`` from
@@ -57,6 +62,54 @@ import json
 s = sol.summary
 print("SUMMARY " + json.dumps({{k: s[k] for k in ("nodes", "iterations", "converged", "runtime_s", "peak_rss_mb",
                                              "time_split_s", "measurements", "fixed_lag")}}, default=str), flush=True)
+"""
+
+
+ACCURACY_CHILD = r"""
+import sys, time, json
+sys.path.insert(0, {root!r})
+import numpy as np
+from ins_fg import frames
+from ins_fg.io.mcap_log import read_log
+from ins_fg.smoother import SmootherConfig, smooth
+
+def truth_errors(sol, log):
+    tr = log.nav["/truth/nav"]
+    _, i1, i2 = np.intersect1d(np.round(tr.t_s * 1e3).astype(np.int64), np.round(sol.t_s * 1e3).astype(np.int64),
+                               return_indices=True)
+    e = frames.error_ned_m(sol.r_e_m[i2], frames.ecef_from_lla(np.radians(tr.lat_deg[i1]), np.radians(tr.lon_deg[i1]),
+                                                               tr.height_m[i1]))
+    dpsi = (sol.geodetic()[4][i2, 2] - tr.rpy_deg[i1, 2] + 180.0) % 360.0 - 180.0
+    return float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))), float(np.sqrt(np.mean(dpsi ** 2)))
+
+def stats(z):
+    return {{"max": float(z.max()), "median": float(np.median(z)), "p99": float(np.percentile(z, 99))}}
+
+log = read_log({log!r})
+t = time.process_time()
+batch = smooth(log, SmootherConfig())
+rb = truth_errors(batch, log)
+print("RESULT " + json.dumps({{"run": "batch", "cpu_s": time.process_time() - t, "nodes": len(batch.t_s),
+                               "horiz_rms_m": rb[0], "heading_rms_deg": rb[1]}}), flush=True)
+psi_b = batch.geodetic()[4][:, 2]
+for W, lag in {pairs!r}:
+    t = time.process_time()
+    s = smooth({log!r}, SmootherConfig(method="fixed-lag", window_s=W * 3600.0, lag_s=lag * 3600.0))
+    cpu = time.process_time() - t
+    if not np.array_equal(s.t_s, batch.t_s):
+        raise SystemExit("the fixed lag's nodes are not the batch's")
+    d = frames.error_ned_m(s.r_e_m, batch.r_e_m)
+    zh = np.hypot(d[:, 0], d[:, 1]) / np.hypot(batch.pos_sigma_ned_m[:, 0], batch.pos_sigma_ned_m[:, 1])
+    zpsi = np.abs((s.geodetic()[4][:, 2] - psi_b + 180.0) % 360.0 - 180.0) / batch.rpy_sigma_deg[:, 2]
+    zv = np.linalg.norm(s.v_e_mps - batch.v_e_mps, axis=1) / np.linalg.norm(batch.vel_sigma_ned_mps, axis=1)
+    ratio = s.pos_sigma_ned_m[:, :2] / batch.pos_sigma_ned_m[:, :2]
+    r = truth_errors(s, log)
+    print("RESULT " + json.dumps({{"run": f"fixed-lag {{W:g}} h / {{lag:g}} h", "cpu_s": cpu,
+                                   "windows": s.summary["fixed_lag"]["windows"], "horiz_pos_over_sigma": stats(zh),
+                                   "heading_over_sigma": stats(zpsi), "vel_over_sigma": stats(zv),
+                                   "pos_sigma_ratio": [float(ratio.min()), float(ratio.max())], "horiz_rms_m": r[0],
+                                   "heading_rms_deg": r[1], "converged": bool(s.summary["converged"]),
+                                   "fit_ok": bool(s.summary["fit"]["ok"])}}), flush=True)
 """
 
 
@@ -170,9 +223,10 @@ def main(argv=None) -> int:
     ap.add_argument("--fix-interval", default="1h")
     ap.add_argument("--window", type=float, default=21600.0, help="fixed-lag window, s")
     ap.add_argument("--lag", type=float, default=3600.0, help="fixed-lag lag, s")
-    ap.add_argument("--part", default="simulate,fixed-lag", help="comma-separated: simulate, fixed-lag, batch")
+    ap.add_argument("--part", default="simulate,fixed-lag", help="comma-separated: simulate, fixed-lag, batch, accuracy")
     ap.add_argument("--log", help="an existing log to smooth (skips simulate)")
     ap.add_argument("--checkpoint", help="fixed-lag checkpoint directory (resumes a stopped benchmark run)")
+    ap.add_argument("--accuracy-windows", default="6/1,2/1", help="accuracy: window/lag pairs, h, comma-separated")
     ap.add_argument("--windows", type=int, default=0, help="fixed lag: stop after this many windows (0: all)")
     ap.add_argument("--tree", action="append", default=None,
                     help="source tree(s) whose smoother the fixed-lag part runs (default: this one); repeat it to "
@@ -184,7 +238,7 @@ def main(argv=None) -> int:
     d = Path(a.dir)
     d.mkdir(parents=True, exist_ok=True)
     parts = set(a.part.split(","))
-    tag = f"{a.days:g}d_{a.rate:g}hz"
+    tag = Path(a.log).stem if a.log else f"{a.days:g}d_{a.rate:g}hz"
     log = Path(a.log) if a.log else d / f"month_{tag}.mcap"
     res_path = d / f"bench_month_{tag}.json"
     results = json.loads(res_path.read_text()) if res_path.exists() else {}
@@ -213,6 +267,15 @@ def main(argv=None) -> int:
         results["batch"] = {k: v for k, v in r.items() if k not in ("lines",)}
         print(f"batch {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}"
               f"{' (stopped at the memory limit)' if r['killed_over_limit'] else ''}", flush=True)
+    if "accuracy" in parts:
+        pairs = [tuple(float(v) for v in pr.split("/")) for pr in a.accuracy_windows.split(",")]
+        r = run_child([PY, "-c", ACCURACY_CHILD.format(root=str(ROOT), log=str(log), pairs=pairs)], limit,
+                      d / f"accuracy_{tag}.log", every_s=2.0)
+        rows = [json.loads(ln[7:]) for ln in r["lines"] if ln.startswith("RESULT ")]
+        results["accuracy"] = {"rows": rows, "peak_rss_mb": r["peak_rss_mb"], "exit": r["exit"]}
+        print(f"accuracy {tag} (exit {r['exit']}, peak {r['peak_rss_mb']:.0f} MiB):")
+        for row in rows:
+            print("  " + json.dumps(row))
     res_path.write_text(json.dumps(results, indent=1, default=str))
     print(f"results: {res_path}")
     return 0
