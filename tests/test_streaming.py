@@ -179,3 +179,29 @@ def test_iter_imu_gives_the_record_span_by_span(voyage):
     assert np.array_equal(np.concatenate([p[1] for p in parts]), full.imu_dtheta_rad)
     assert np.array_equal(np.concatenate([p[2] for p in parts]), full.imu_dv_mps)
     assert all(p[0][-1] - p[0][0] < 1000e9 for p in parts)
+
+
+@pytest.mark.parametrize("span_s", [2000.0, 5000.0])
+def test_a_read_ahead_range_is_read_log_of_that_range(voyage, span_s):
+    """The streamed smoother's windows are sliced from longer reads: each equals ``read_log`` of
+    its own range, and the log's summary is read once per held span, not once per window."""
+    from helpers import assert_same_log
+
+    topics = list(streaming.STREAM_TOPICS)
+    ahead = streaming.ReadAhead(voyage, topics, span_s)
+    reads = []
+    orig = streaming.read_log
+    for lo in np.arange(-1.0, 7000.0, 700.0):
+        rng = (float(lo), float(lo) + 1234.5)
+        streaming.read_log = lambda *a, **k: reads.append(k["time_range_s"]) or orig(*a, **k)
+        try:
+            got = ahead.read(rng)
+        finally:
+            streaming.read_log = orig
+        want = read_log(voyage, topics=topics, time_range_s=rng)
+        assert_same_log(got, want)
+        assert got.start_ns == want.start_ns and got.warnings == want.warnings
+        assert sorted(got.log_time_ns) == sorted(want.log_time_ns)
+        for k in want.log_time_ns:
+            np.testing.assert_array_equal(got.log_time_ns[k], want.log_time_ns[k], err_msg=k)
+    assert len(reads) == (6 if span_s == 2000.0 else 2)  # 11 ranges: two to a held span of 2000 s, 6 and 5 to 5000 s

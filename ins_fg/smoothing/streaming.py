@@ -1,9 +1,10 @@
 """Fixed-lag smoothing of a raw-IMU log read window by window: memory flat however long the log.
 
 The log is never held whole. Window by window, :func:`smooth_raw_imu_stream` reads the span of
-the voyage the window covers (:class:`.io.indexed_log.IndexedLog`: the log's summary is parsed
-once per run, and only the chunks that hold the span are decompressed; a span equals
-``read_log(..., time_range_s=...)`` of it), preintegrates it, attaches its aiding, runs the forward filter from the state
+the voyage the window covers (:class:`ReadAhead`: ``read_log(..., time_range_s=...)`` of
+:data:`READ_AHEAD_WINDOWS` windows at a time, only the chunks that hold that span decompressed,
+and each window sliced from it: every read parses the log's summary, about 2 s on a 30-day
+log), preintegrates it, attaches its aiding, runs the forward filter from the state
 the window before handed on, and optimises the window (the two stages of the batch smoother).
 The nodes older than ``window_s - lag_s`` are then final: their states and marginal sigmas are
 kept (in memory, or in the checkpoint directory), and they are marginalised into a linear prior
@@ -37,8 +38,7 @@ import numpy as np
 
 from .. import progress as prog
 from ..io.atomic import atomic_open
-from ..io.indexed_log import IndexedLog
-from ..io.mcap_log import VoyageLog, read_log
+from ..io.mcap_log import IMU_RANGE_MARGIN_NS, NavSeries, VoyageLog, log_end_ns, log_start_ns, read_log
 from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
@@ -48,6 +48,9 @@ STREAM_TOPICS = ("/imu", "/imu/table", "/fix", "/log", "/heading", "/depth")
 """What a window after the first reads (the first also reads ``/ins/nav``, for its start)."""
 FIRST_SPAN_S = 600.0
 """The first window is read to ``window_s`` plus this; the record must start within it, s."""
+READ_AHEAD_WINDOWS = 3
+"""A window after the first is sliced from one read of this many windows' span (each read parses
+the log's summary: 86,401 chunk-index records, about 2 s, on a 30-day, 50 Hz log)."""
 CHECKPOINT_VERSION = 1
 _ARRAYS = ("t_s", "r_e_m", "v_e_mps", "C_eb", "pos_sigma_ned_m", "vel_sigma_ned_mps", "rpy_sigma_deg",
            "gyro_bias_degph", "gyro_bias_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug", "current_ned_mps",
@@ -232,8 +235,8 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         state = _load_state(cdir, fp, path)
     store = _Store(cdir)
     W, lag = cfg.window_s, cfg.lag_s
-    ix = IndexedLog(path)  # the summary parsed once, not at every window's read
-    end_ns = ix.end_ns  # for the progress line's estimate of the window count
+    end_ns = log_end_ns(path)  # for the progress line's estimate of the window count
+    ahead = ReadAhead(path, list(STREAM_TOPICS), READ_AHEAD_WINDOWS * (W - lag) + lag + 4.0)
     if state is None:
         state = {"version": CHECKPOINT_VERSION, "fingerprint": fp, "log_path": str(path), "window": 0,
                  "carry": None, "pieces": [], "stats": {k: 0 for k in _STATS}, "windows": [], "done": False,
@@ -245,7 +248,8 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         t_r = time.perf_counter()
         if carry is None:
             # the first window: to its first node (found in the first span read) + window_s
-            sub = ix.read(list(STREAM_TOPICS) + ["/ins/nav"], (-1e9, W + FIRST_SPAN_S))
+            sub = read_log(path, topics=list(STREAM_TOPICS) + ["/ins/nav"], time_range_s=(-1e9, W + FIRST_SPAN_S),
+                           start_ns=ahead.start_ns)
             t0 = _first_node_ns(sub, cfg)
             if t0 is not None and t0 / 1e9 > FIRST_SPAN_S:
                 raise SmootherError(f"{path}: the record starts {t0 / 1e9:.0f} s after the log's start time; the "
@@ -256,7 +260,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         else:
             lo_s = carry["t0_ns"] / 1e9
             hi_ns = carry["t0_ns"] + int(round(W * 1e9))
-            sub = ix.read(list(STREAM_TOPICS), (lo_s - 1.0, hi_ns / 1e9 + 1.0))
+            sub = ahead.read((lo_s - 1.0, hi_ns / 1e9 + 1.0))
             sub = _window_log(sub, carry["t0_ns"], carry["t_cut_s"], carry["dt_nom_s"], hi_ns)
         hi_s = hi_ns / 1e9
         read_s = time.perf_counter() - t_r
@@ -374,7 +378,77 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         if on_window is not None:
             on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N})
         del sub, p, prob, x, M, sol
-    return _assemble(state, store, cfg, wall0, add_checks, ix.start_ns)
+    return _assemble(state, store, cfg, wall0, add_checks, ahead.start_ns)
+
+
+class ReadAhead:
+    """Time-range reads of a log (``read_log(path, topics, time_range_s=...)``), each served from
+    one read of a longer span (``span_s``) held until a range runs past it.
+
+    A range's log equals ``read_log(path, topics, time_range_s=range)``: JSON records and fixes
+    whose log time lies in ``[lo, hi]``, /imu samples whose time lies in ``(lo, hi]``
+    (tests/test_streaming.py). The voyage start of the log's metadata is looked up once and given
+    to every read, which then parses the summary once, not twice."""
+
+    def __init__(self, path: str | Path, topics: list[str], span_s: float) -> None:
+        self.path, self.topics, self.span_s = Path(path), list(topics), float(span_s)
+        self.start_ns = log_start_ns(self.path)
+        self.held: VoyageLog | None = None
+        self.held_range = (0.0, -1.0)
+
+    def read(self, rng: tuple[float, float]) -> VoyageLog:
+        """The log of ``rng`` (s since the voyage start)."""
+        lo, hi = rng
+        if self.start_ns is None:  # no start in the metadata: read_log says so
+            return read_log(self.path, topics=self.topics, time_range_s=rng)
+        if not (self.held is not None and self.held_range[0] <= lo and hi <= self.held_range[1]):
+            self.held = None  # the span read before is dropped before the next is read
+            self.held_range = (lo, max(hi, lo + self.span_s))
+            self.held = read_log(self.path, topics=self.topics, time_range_s=self.held_range, start_ns=self.start_ns)
+        return self._slice(self.held, lo, hi)
+
+    def _slice(self, g: VoyageLog, lo: float, hi: float) -> VoyageLog:
+        base = g.start_ns
+        lo_ns, hi_ns = base + int(round(lo * 1e9)), base + int(round(hi * 1e9))
+        lt = dict(g.log_time_ns)
+        json_topics = {}
+        for topic, recs in g.json_topics.items():
+            m = (lt[topic] >= lo_ns) & (lt[topic] <= hi_ns)
+            lt[topic] = lt[topic][m]
+            if m.any():  # read_log has no entry for a topic without a message in the range
+                json_topics[topic] = [r for r, k in zip(recs, m.tolist()) if k]
+            else:
+                del lt[topic]
+        fixes = g.fixes
+        if fixes is not None:
+            m = (lt["/fix"] >= lo_ns) & (lt["/fix"] <= hi_ns)
+            fixes = {k: v[m] for k, v in fixes.items()} if m.any() else None
+            lt["/fix"] = lt["/fix"][m]
+            if fixes is None:
+                del lt["/fix"]
+        imu = (None, None, None)
+        if g.imu_t_ns is not None:
+            t = g.imu_t_ns
+            m = (t > lo_ns - base) & (t <= hi_ns - base)
+            if m.any():
+                imu = (t[m], g.imu_dtheta_rad[m], g.imu_dv_mps[m])
+            # the blocks read_log decodes for the range: those from IMU_RANGE_MARGIN_NS before it on
+            imu_lt = lt.get("/imu")
+            if imu_lt is not None:
+                lt["/imu"] = imu_lt[(imu_lt >= lo_ns - IMU_RANGE_MARGIN_NS) & (imu_lt <= hi_ns)]
+                if not len(lt["/imu"]):
+                    del lt["/imu"]
+        nav = {}
+        for topic, ns in g.nav.items():
+            m = (lt[topic] >= lo_ns) & (lt[topic] <= hi_ns)
+            if not m.any():
+                del lt[topic]
+                continue
+            nav[topic] = NavSeries(*(getattr(ns, f)[m] for f in ("t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps",
+                                                                  "rpy_deg")), {k: v[m] for k, v in ns.extra.items()})
+            lt[topic] = lt[topic][m]
+        return VoyageLog(g.path, g.start_ns, g.metadata, nav, fixes, *imu, json_topics, list(g.warnings),
+                         g.start_source, lt)
 
 
 def _rss_mb() -> float | None:
