@@ -48,9 +48,11 @@ STREAM_TOPICS = ("/imu", "/imu/table", "/fix", "/log", "/heading", "/depth")
 """What a window after the first reads (the first also reads ``/ins/nav``, for its start)."""
 FIRST_SPAN_S = 600.0
 """The first window is read to ``window_s`` plus this; the record must start within it, s."""
-READ_AHEAD_WINDOWS = 3
-"""A window after the first is sliced from one read of this many windows' span (each read parses
-the log's summary: 86,401 chunk-index records, about 2 s, on a 30-day, 50 Hz log)."""
+READ_AHEAD_WINDOWS = 6
+"""A window after the first is sliced from one read of up to this many windows' span (each read
+parses the log's summary: 86,401 chunk-index records, about 2 s, on a 30-day, 50 Hz log)..."""
+READ_AHEAD_SAMPLES = 6_000_000
+"""... and of no more IMU samples than this (336 MB decoded), unless one window holds more."""
 CHECKPOINT_VERSION = 1
 _ARRAYS = ("t_s", "r_e_m", "v_e_mps", "C_eb", "pos_sigma_ned_m", "vel_sigma_ned_mps", "rpy_sigma_deg",
            "gyro_bias_degph", "gyro_bias_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug", "current_ned_mps",
@@ -236,7 +238,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
     store = _Store(cdir)
     W, lag = cfg.window_s, cfg.lag_s
     end_ns = log_end_ns(path)  # for the progress line's estimate of the window count
-    ahead = ReadAhead(path, list(STREAM_TOPICS), READ_AHEAD_WINDOWS * (W - lag) + lag + 4.0)
+    ahead = ReadAhead(path, list(STREAM_TOPICS), W + 4.0)
     if state is None:
         state = {"version": CHECKPOINT_VERSION, "fingerprint": fp, "log_path": str(path), "window": 0,
                  "carry": None, "pieces": [], "stats": {k: 0 for k in _STATS}, "windows": [], "done": False,
@@ -259,6 +261,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
             sub = _window_log(sub, None, -np.inf, 0.0, hi_ns)
         else:
             lo_s = carry["t0_ns"] / 1e9
+            ahead.span_s = read_ahead_span(W, lag, carry["dt_nom_s"])
             hi_ns = carry["t0_ns"] + int(round(W * 1e9))
             sub = ahead.read((lo_s - 1.0, hi_ns / 1e9 + 1.0))
             sub = _window_log(sub, carry["t0_ns"], carry["t_cut_s"], carry["dt_nom_s"], hi_ns)
@@ -379,6 +382,16 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
             on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N})
         del sub, p, prob, x, M, sol
     return _assemble(state, store, cfg, wall0, add_checks, ahead.start_ns)
+
+
+def read_ahead_span(window_s: float, lag_s: float, dt_s: float) -> float:
+    """The span a :class:`ReadAhead` holds, s: :data:`READ_AHEAD_WINDOWS` windows (each starts
+    ``window_s - lag_s`` after the one before), at most :data:`READ_AHEAD_SAMPLES` samples of
+    ``dt_s`` each, at least one window (with the 2 s the windows' reads add)."""
+    n = READ_AHEAD_WINDOWS - 1
+    if dt_s > 0:
+        n = min(n, int((READ_AHEAD_SAMPLES * dt_s - window_s) // (window_s - lag_s)))
+    return window_s + max(n, 0) * (window_s - lag_s) + 4.0
 
 
 class ReadAhead:
