@@ -51,8 +51,9 @@ FIRST_SPAN_S = 600.0
 READ_AHEAD_WINDOWS = 6
 """A window after the first is sliced from one read of up to this many windows' span (each read
 parses the log's summary: 86,401 chunk-index records, about 2 s, on a 30-day, 50 Hz log)..."""
-READ_AHEAD_SAMPLES = 6_000_000
-"""... and of no more IMU samples than this (336 MB decoded), unless one window holds more."""
+READ_AHEAD_SAMPLES = 4_000_000
+"""... and of no more IMU samples than this (224 MB decoded; 21 h, four 6 h windows at 50 Hz), unless one
+window holds more."""
 CHECKPOINT_VERSION = 1
 _ARRAYS = ("t_s", "r_e_m", "v_e_mps", "C_eb", "pos_sigma_ned_m", "vel_sigma_ned_mps", "rpy_sigma_deg",
            "gyro_bias_degph", "gyro_bias_sigma_degph", "accel_bias_ug", "accel_bias_sigma_ug", "current_ned_mps",
