@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 
 class Term:
@@ -140,6 +139,8 @@ class Markov(Term):
     history: list = field(default_factory=list)
 
     def apply(self, x, t_s, dt_s):
+        from scipy.signal import lfilter  # here: scipy.signal takes a second to import; a smooth never needs it
+
         phi = np.exp(-dt_s / self.tau_s)
         q = self.sigma * np.sqrt(1.0 - phi * phi)
         if self.state is None:
