@@ -19,6 +19,19 @@ ProgressFn = Callable[[str, "int | None", "int | None"], None]
 _CURRENT: contextvars.ContextVar[ProgressFn | None] = contextvars.ContextVar("ins_fg_progress", default=None)
 
 
+def resident_mb() -> float | None:
+    """The process's resident set now (``VmRSS``), MiB; None where ``/proc`` is not (not Linux).
+    The streamed fixed-lag smoothers report it after every window (their memory curve)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
 @contextlib.contextmanager
 def reporting(fn: ProgressFn | None) -> Iterator[None]:
     """Send :func:`report` calls to ``fn`` (``fn(stage, done, total)``) inside the ``with`` block;

@@ -212,18 +212,6 @@ class _Store:
             self._tmp.cleanup()
 
 
-def _rss_mb() -> float | None:
-    """The process's resident set now, MiB (Linux), else None."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
-
-
 def _free_azimuth_at(pb: InsOutputProblem, k: int) -> float:
     """A free-azimuth platform's angle at node ``k`` (the integral of the Earth rate's vertical
     component along the sub-step grid, as :func:`ins_fg.ins.error_model.nav_inputs` takes it)."""
@@ -540,7 +528,7 @@ def _run(src, state: dict, store: _Store, cfg: SmootherConfig, opts: InsOutputOp
         if cdir is not None:
             _save_state(cdir, state)
         if on_window is not None:
-            on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N,
+            on_window(w, {"t_s": meta["t_end_s"], "rss_mb": prog.resident_mb(), "nodes": N,
                           "seconds": time.perf_counter() - wall0})
         del sub, pb, x, marg, sol
 

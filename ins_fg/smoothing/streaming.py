@@ -380,7 +380,7 @@ def smooth_raw_imu_stream(path: str | Path, cfg: SmootherConfig, wall0: float,
         if cdir is not None:
             _save_state(cdir, state)
         if on_window is not None:
-            on_window(w, {"t_s": meta["t_end_s"], "rss_mb": _rss_mb(), "nodes": N})
+            on_window(w, {"t_s": meta["t_end_s"], "rss_mb": prog.resident_mb(), "nodes": N})
         del sub, p, prob, x, M, sol
     return _assemble(state, store, cfg, wall0, add_checks, ahead.start_ns)
 
@@ -463,18 +463,6 @@ class ReadAhead:
             lt[topic] = lt[topic][m]
         return VoyageLog(g.path, g.start_ns, g.metadata, nav, fixes, *imu, json_topics, list(g.warnings),
                          g.start_source, lt)
-
-
-def _rss_mb() -> float | None:
-    """The process's resident set now, MiB (Linux), else None."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add_checks=None,
