@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = r"""
 import json, sys, threading, time
-from ins_fg.smoother import smooth
+from ins_fg.smoother import SmootherConfig, smooth
 
 def rss_mb():
     with open("/proc/self/status") as f:
@@ -45,7 +45,8 @@ def sample():
 
 threading.Thread(target=sample, daemon=True).start()
 c0, t0 = time.process_time(), time.perf_counter()
-sol = smooth(sys.argv[1], progress=lambda s, done, total: stage.__setitem__(0, s))
+cfg = SmootherConfig(node_interval_s=float(sys.argv[3])) if len(sys.argv) > 3 else None
+sol = smooth(sys.argv[1], cfg, progress=lambda s, done, total: stage.__setitem__(0, s))
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 stop.append(1)
 time.sleep(0.05)
@@ -57,9 +58,11 @@ print("RESULT " + json.dumps({"stages": [[k, round(peaks[k][0]), round(peaks[k][
 """
 
 
-def run(tree: Path, log: Path, out: Path) -> dict:
-    """One smooth of ``log`` by the code of ``tree`` in a fresh process."""
-    p = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out)], cwd=tree, capture_output=True, text=True,
+def run(tree: Path, log: Path, out: Path, node_interval_s: float | None = None) -> dict:
+    """One smooth of ``log`` by the code of ``tree`` in a fresh process (``node_interval_s``: the
+    smoother's node interval, default its own)."""
+    extra = [] if node_interval_s is None else [str(node_interval_s)]
+    p = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out), *extra], cwd=tree, capture_output=True, text=True,
                        env={**os.environ, "PYTHONPATH": str(tree)})
     line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
     if p.returncode or not line:
@@ -85,6 +88,7 @@ def main() -> None:
     ap.add_argument("log", type=Path)
     ap.add_argument("--base-tree", type=Path, default=None, help="source tree to compare with")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--node-interval", type=float, default=None, help="smoother node interval, s (default: its own)")
     a = ap.parse_args()
     trees = {"new": ROOT} if a.base_tree is None else {"base": a.base_tree.resolve(), "new": ROOT}
     with tempfile.TemporaryDirectory() as tmp:
@@ -92,7 +96,7 @@ def main() -> None:
         for i in range(a.repeat):
             for name, tree in trees.items():
                 out = Path(tmp) / f"{name}_{i}.mcap"
-                r = run(tree, a.log.resolve(), out)
+                r = run(tree, a.log.resolve(), out, a.node_interval)
                 first = first or out
                 print(f"== {name} (run {i + 1}): wall {r['wall_s']} s, CPU {r['cpu_s']} s, peak {r['peak_rss_mb']} MB, "
                       f"{r['iterations']} iterations, converged {r['converged']}, fit ok {r['fit_ok']}; "

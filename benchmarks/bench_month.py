@@ -233,6 +233,8 @@ def main(argv=None) -> int:
                          "compare trees in one run")
     ap.add_argument("--repeat-trees", type=int, default=1, help="with several --tree: alternate them this often")
     ap.add_argument("--mem-limit-gb", type=float, default=10.0)
+    ap.add_argument("--node-interval", type=float, default=None, help="batch: the smoother's node interval, s "
+                    "(default: its own, 10 s)")
     ap.add_argument("--curve-every", type=int, default=24, help="print the RSS every N windows")
     a = ap.parse_args(argv)
     d = Path(a.dir)
@@ -262,8 +264,9 @@ def main(argv=None) -> int:
                 report_run(r, tag, a.curve_every)
         results["fixed_lag"] = runs[-1] if len(runs) == 1 else runs
     if "batch" in parts:
+        ni = [] if a.node_interval is None else ["--node-interval", f"{a.node_interval:g}s"]
         r = run_child([PY, "-m", "ins_fg", "smooth", str(log), "-o", str(d / f"batch_{tag}.mcap"), "--summary",
-                       str(d / f"batch_{tag}.json")], limit, d / f"batch_{tag}.log", every_s=2.0)
+                       str(d / f"batch_{tag}.json"), *ni], limit, d / f"batch_{tag}.log", every_s=2.0)
         results["batch"] = {k: v for k, v in r.items() if k not in ("lines",)}
         print(f"batch {tag}: {r['wall_s']:.0f} s, peak {r['peak_rss_mb']:.0f} MiB, exit {r['exit']}"
               f"{' (stopped at the memory limit)' if r['killed_over_limit'] else ''}", flush=True)

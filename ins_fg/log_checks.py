@@ -85,6 +85,9 @@ COUNT_KEYS = ("imu_nonfinite", "imu_duplicates", "imu_frozen", "imu_saturated", 
               "fix_timestamp_burst", "fix_gross")
 """The keys of ``report["counts"]`` (every one is present)."""
 
+EVENTLESS_KEYS = ("fix_reordered",)
+"""The counts no event stands for (a reordered fix is kept, and not reported one by one)."""
+
 
 def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
               accel_range_mps2: float | None = None, imu: bool = True) -> tuple[VoyageLog, dict]:
@@ -109,9 +112,11 @@ def check_log(log: VoyageLog, *, gyro_range_dps: float | None = None,
         one line per event below.
     dict
         ``counts``: ``{KEY: n}`` for every key of :data:`COUNT_KEYS` (samples, fixes or clock
-        steps); ``events``: ``[{"topic", "reason", "index", "t_s", ...}]``, one per rejected fix
-        and per run of rejected ``/imu`` samples (with ``n`` and ``t_end_s``; ``index`` is the
-        position in the log's arrays); ``warnings``: the lines added to the log's warnings.
+        steps); ``events``: ``[{"topic", "reason", "index", "t_s", "count", ...}]``, one per
+        rejected fix, per clock step and per run of rejected ``/imu`` samples (with ``n`` and
+        ``t_end_s``; ``index`` is the position in the log's arrays; ``count`` the key of
+        ``counts`` it is counted under, so that :func:`counts_from_events` of the events gives
+        ``counts`` back); ``warnings``: the lines added to the log's warnings.
 
     Raises
     ------
@@ -228,7 +233,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
             for c in cols:
                 eq &= (c[i] == c[i0]) | (np.isnan(c[i]) & np.isnan(c[i0]))
             dup[i[eq]] = True
-    _drop_event(events, "/imu", "duplicate", dup, t)
+    _drop_event(events, "/imu", "duplicate", dup, t, "imu_duplicates")
     counts["imu_duplicates"] = int(dup.sum())
 
     # time must go forward
@@ -263,14 +268,14 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
             i = int(ik[j + 1]) if any_dup else j + 1
             counts["imu_clock_steps"] += 1
             events.append({"topic": "/imu", "reason": "clock step", "index": i, "t_s": float(tk[j + 1] / 1e9),
-                           "step_s": float(extra[j] / 1e9),
+                           "step_s": float(extra[j] / 1e9), "count": "imu_clock_steps",
                            "warning": f"/imu: a clock step of {extra[j] / 1e9:+.3f} s before sample {i} at "
                                       f"t = {tk[j + 1] / 1e9:.6f} s (a leap second or a logger clock reset?); "
                                       f"kept as a gap"})
 
     nonfinite = np.zeros(n, bool) if compact else _nonfinite_rows(th, dv)  # counts are finite
     nonfinite &= keep
-    _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t)
+    _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t, "imu_nonfinite")
     counts["imu_nonfinite"] = int(nonfinite.sum())
     keep &= ~nonfinite
 
@@ -293,7 +298,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
             else:
                 frozen[ik[fz]] = True
         del kept
-    _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t)
+    _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t, "imu_frozen")
     keep &= ~frozen
 
     # a saturated axis: a sample's rate (its increment over the nominal interval) at the full scale
@@ -305,7 +310,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
             with np.errstate(invalid="ignore"):
                 saturated |= (c >= thr) | (c <= -thr)  # |c| >= thr, NaN never (and no abs of INT32_MIN)
     saturated &= keep
-    _drop_event(events, "/imu", "saturated axis (at the sensor's full scale)", saturated, t)
+    _drop_event(events, "/imu", "saturated axis (at the sensor's full scale)", saturated, t, "imu_saturated")
     keep &= ~saturated
     counts["imu_frozen"] = int(frozen.sum())
     counts["imu_saturated"] = int(saturated.sum())
@@ -384,11 +389,26 @@ def _sub(x: NDArray, m: int = 200_000) -> NDArray:
     return x[:: max(1, len(x) // m)]
 
 
-def _drop_event(events: list, topic: str, reason: str, mask: NDArray, t_ns: NDArray) -> None:
-    """One event per run of rejected samples."""
+def _drop_event(events: list, topic: str, reason: str, mask: NDArray, t_ns: NDArray, key: str) -> None:
+    """One event per run of rejected samples (``key``: the count they go to)."""
     for a, b in _runs(mask):
         events.append({"topic": topic, "reason": reason, "index": a, "n": b - a, "t_s": float(t_ns[a] / 1e9),
-                       "t_end_s": float(t_ns[b - 1] / 1e9)})
+                       "t_end_s": float(t_ns[b - 1] / 1e9), "count": key})
+
+
+def counts_from_events(events: list[dict], counts: dict | None = None) -> dict:
+    """The counts (:data:`COUNT_KEYS`) that a list of events makes up: each event adds its ``n``
+    (samples; 1 when absent) to its ``count`` key. The keys no event stands for (``fix_reordered``)
+    are taken from ``counts``, if given, else 0. A streamed smoother checks overlapping windows
+    and keeps each event once (by its time): this gives its counts once too."""
+    out = dict.fromkeys(COUNT_KEYS, 0)
+    for k in EVENTLESS_KEYS:
+        out[k] = int((counts or {}).get(k, 0))
+    for e in events:
+        k = e.get("count")
+        if k in out and k not in EVENTLESS_KEYS:
+            out[k] += int(e.get("n", 1))
+    return out
 
 
 # ----------------------------------------------------------------------------- /fix
@@ -400,11 +420,13 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
     cov = np.asarray(fx["cov_enu_m2"], float)
     h = np.asarray(fx["height_m"], float)
     reject: dict[int, str] = {}
+    key_of: dict[int, str] = {}  # the count each rejection went to
 
     def out(mask, key, reason):
         for i in np.nonzero(mask)[0].tolist():
             if i not in reject:
                 reject[i] = reason
+                key_of[i] = key
                 counts[key] += 1
 
     finite = np.isfinite(t) & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(cov[:, :2, :2]).all(axis=(1, 2))
@@ -445,6 +467,7 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
                 uniq.append(i)
             else:
                 reject[i] = f"duplicate of fix {same}"
+                key_of[i] = "fix_duplicates"
                 counts["fix_duplicates"] += 1
         if len(uniq) > 1:
             u = np.array(uniq)
@@ -454,6 +477,7 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
                 for i in uniq:
                     reject[i] = (f"one of {len(uniq)} fixes stamped t = {t[i]:.3f} s that disagree by up to "
                                  f"{dist.max():.0f} m")
+                    key_of[i] = "fix_timestamp_burst"
                     counts["fix_timestamp_burst"] += 1
                 continue
         kept.extend(uniq)
@@ -465,13 +489,14 @@ def _check_fixes(log: VoyageLog, counts: dict, events: list) -> dict:
         i = int(kept_a[p])
         reject[i] = (f"at least {d_min / 1000:.1f} km from {n_far} of its {n_nb} neighbours (that one {dt_of:.0f} s "
                      f"away): farther than {MAX_SPEED_MPS:g} m/s allows")
+        key_of[i] = "fix_gross"
         counts["fix_gross"] += 1
     if gross:
         kept_a = np.array([i for i in kept_a.tolist() if i not in reject], int)
 
     for i in sorted(reject):
         events.append({"topic": "/fix", "reason": reject[i], "index": i,
-                       "t_s": float(t[i]) if np.isfinite(t[i]) else None})
+                       "t_s": float(t[i]) if np.isfinite(t[i]) else None, "count": key_of[i]})
     return {k: np.asarray(v)[kept_a] for k, v in fx.items()}
 
 

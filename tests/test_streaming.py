@@ -7,6 +7,8 @@ resumed from its checkpoint against an uninterrupted one.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from helpers import node_errors, scenario
@@ -205,3 +207,29 @@ def test_a_read_ahead_range_is_read_log_of_that_range(voyage, span_s):
         for k in want.log_time_ns:
             np.testing.assert_array_equal(got.log_time_ns[k], want.log_time_ns[k], err_msg=k)
     assert len(reads) == (6 if span_s == 2000.0 else 2)  # 11 ranges: two to a held span of 2000 s, 6 and 5 to 5000 s
+
+
+def test_a_fault_in_a_window_overlap_is_counted_once(voyage, monkeypatch):
+    """The windows overlap by the lag (window 1 starts at 1800 s, window 0 ends at 3000 s), so
+    both check a frozen IMU run at 2000-2005 s: it is one event and 50 samples in the summary,
+    as in the batch, not 100."""
+    real = streaming.check_log
+    seen = []
+
+    def freeze(sub, **kw):
+        t = np.asarray(sub.imu_t_ns)
+        m = (t > 2000e9) & (t <= 2005e9)
+        if m.any():
+            seen.append(int(m.sum()))
+            th, dv = np.array(sub.imu_dtheta_rad, float), np.array(sub.imu_dv_mps, float)
+            i0 = int(np.argmax(m))
+            th[m], dv[m] = th[i0 - 1], dv[i0 - 1]
+            sub = dataclasses.replace(sub, imu_dtheta_rad=th, imu_dv_mps=dv)
+        return real(sub, **kw)
+
+    monkeypatch.setattr(streaming, "check_log", freeze)
+    s = smooth(str(voyage), SmootherConfig(**CFG)).summary
+    assert seen == [50, 50]  # two windows saw the run
+    assert s["log_checks"]["imu_frozen"] == 50
+    assert [(r["t_s"], r["n"]) for r in s["rejected"] if r["topic"] == "/imu"] == [(pytest.approx(2000.1), 50)]
+    assert s["measurements"]["/imu"]["rejected"] == 50

@@ -56,7 +56,7 @@ from .. import progress as prog
 from ..ins import error_model as em
 from ..io.atomic import atomic_open
 from ..io.mcap_log import VoyageLog, log_end_ns, read_log
-from ..log_checks import check_log
+from ..log_checks import check_log, counts_from_events
 from ..units import HOUR
 from . import solver as sv
 from .config import SmootherConfig, SmootherError
@@ -615,7 +615,10 @@ def _assemble(state: dict, store: _Store, src, cfg: SmootherConfig, wall0: float
         summary["fit_assumed_model"] = state["fit_assumed_model"]
         summary["adapted_drift_model"] = state["adapted"]
     if add_checks is not None:
-        add_checks(summary, {"events": state["log_events"], "counts": state["log_counts"],
+        # each event once (the window that made its time final), and the counts from those events:
+        # the windows overlap by lag_s, and a rejected fix in an overlap is seen by both
+        add_checks(summary, {"events": state["log_events"],
+                             "counts": counts_from_events(state["log_events"], state["log_counts"]),
                              "warnings": state["log_warnings"]})
     sol = Solution(*(arr.get(k) for k in _SOL), None, None, summary, src.start_ns)
     sol.ins_errors = {k[3:]: v for k, v in arr.items() if k.startswith("ie_")}

@@ -39,7 +39,7 @@ import numpy as np
 from .. import progress as prog
 from ..io.atomic import atomic_open
 from ..io.mcap_log import IMU_RANGE_MARGIN_NS, NavSeries, VoyageLog, log_end_ns, log_start_ns, read_log
-from ..log_checks import check_log
+from ..log_checks import check_log, counts_from_events
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
 from .solution import Solution, finish_summary, make_solution
@@ -529,11 +529,13 @@ def _assemble(state: dict, store: _Store, cfg: SmootherConfig, wall0: float, add
         for k, v in wm.get("log_counts", {}).items():
             counts[k] = counts.get(k, 0) + int(v)
     if add_checks is not None:
-        add_checks(summary, {"events": [e for wm in wins for e in wm.get("log_events", [])], "counts": counts,
-                               "warnings": [ln for wm in wins for ln in wm.get("log_warnings", [])]})
-        summary["log_checks_note"] = ("log_checks sums the windows' counts; the windows overlap by lag_s, so a "
-                                      "fault in an overlap is counted in each (rejected and measurements count "
-                                      "it once)")
+        events = [e for wm in wins for e in wm.get("log_events", [])]
+        # each event once (the window that made its time final), and the counts from those events:
+        # the windows overlap by lag_s, and a fault in an overlap is seen by both
+        add_checks(summary, {"events": events, "counts": counts_from_events(events, counts),
+                             "warnings": [ln for wm in wins for ln in wm.get("log_warnings", [])]})
+        summary["log_checks_note"] = ("log_checks counts each rejected sample or fix once; fix_reordered alone is "
+                                      "the sum over the windows, which overlap by lag_s")
     if start_ns is None:
         start_ns = read_log(state["log_path"], topics=[], with_imu=False).start_ns
     sol = Solution(**arrs, summary=summary, start_ns=start_ns)

@@ -16,7 +16,7 @@ import pytest
 import ins_fg
 from ins_fg.errors import LogError
 from ins_fg.io.mcap_log import Q_DTHETA_RAD, Q_DV_MPS, CountEncoder, VoyageLog
-from ins_fg.log_checks import COUNT_KEYS, check_log
+from ins_fg.log_checks import COUNT_KEYS, check_log, counts_from_events
 from ins_fg.smoother import SmootherConfig
 
 from faultlib import Z_MAX, fix_cols, normalised_error, same_as, sha256, snapshot, with_fixes, with_imu
@@ -37,6 +37,8 @@ def checked(log, **kw):
     assert len(out.imu_t_ns) + sum(c[k] for k in IMU_DROPS) == len(log.imu_t_ns)
     assert len(out.fixes["t_s"]) + sum(c[k] for k in FIX_DROPS) == len(log.fixes["t_s"])
     assert out.warnings[:len(log.warnings)] == log.warnings and out.warnings[len(log.warnings):] == rep["warnings"]
+    # the events make up the counts (a streamed smoother recounts its windows' events, each once)
+    assert counts_from_events(rep["events"], rep["counts"]) == rep["counts"]
     return out, rep
 
 
