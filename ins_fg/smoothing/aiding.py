@@ -48,10 +48,11 @@ def attach_aids(t_meas_s: NDArray, node_t_s: NDArray, t_end_s: NDArray, cfg: Smo
         inside &= np.abs(node_t_s[node] - t_meas_s) <= max(0.5, 0.6 * dt_nom)
     samp_all = np.clip(np.searchsorted(t_end_s, t_meas_s - 0.5 * dt_nom), 0, len(t_end_s) - 1)
     # no IMU gap between a sample and its node: the hull's motion across a gap is not known
-    n_gap = np.cumsum(sample_rep > 1)
+    # (the samples that bridge a gap, and how many of them lie in (lo, hi]: no record-long count)
+    gap_at = np.flatnonzero(sample_rep > 1)
     node_samp = np.clip(node_n[node] - 1, 0, len(t_end_s) - 1)
     lo, hi = np.minimum(samp_all, node_samp), np.maximum(samp_all, node_samp)
-    inside &= (n_gap[hi] - n_gap[lo]) == 0
+    inside &= np.searchsorted(gap_at, hi, side="right") == np.searchsorted(gap_at, lo, side="right")
     inside &= sample_rep[samp_all] == 1
     keep = np.nonzero(inside)[0]
     if len(keep) == 0:

@@ -179,29 +179,87 @@ class Prepared:
                 "dtheta_rad": np.asarray(self.dth_rad.sum(axis=0), float)}
 
 
+@numba.njit(cache=True)
+def _first_not_increasing(t):
+    """The index of the first sample whose time is not after the one before, or -1."""
+    for i in range(1, len(t)):
+        if t[i] <= t[i - 1]:
+            return i
+    return -1
+
+
+@numba.njit(cache=True)
+def _diff_rank(t, m):
+    """How many of the intervals ``t[i] - t[i - 1]`` are below ``m`` and how many equal it."""
+    below = 0
+    same = 0
+    for i in range(1, len(t)):
+        d = t[i] - t[i - 1]
+        if d < m:
+            below += 1
+        elif d == m:
+            same += 1
+    return below, same
+
+
+@numba.njit(cache=True)
+def _gap_starts(t, lim):
+    """The samples after an interval longer than ``lim`` (ns)."""
+    n = 0
+    for i in range(1, len(t)):
+        if t[i] - t[i - 1] > lim:
+            n += 1
+    out = np.empty(n, np.int64)
+    n = 0
+    for i in range(1, len(t)):
+        if t[i] - t[i - 1] > lim:
+            out[n] = i
+            n += 1
+    return out
+
+
+def median_interval_ns(t: NDArray) -> float:
+    """``np.median(np.diff(t))`` of increasing times (ns), exactly, without the record-long
+    differences in the usual case: the median of an evenly strided sample of the intervals is
+    tested against every interval (:func:`_diff_rank`) and taken when it is the exact median
+    (of a regular record it is); else the full ``np.median``."""
+    n = len(t) - 1
+    step = max(1, n // 200_000)
+    sub = t[step::step] - t[step - 1:-1:step][:len(t[step::step])]
+    m = np.int64(np.median(sub)) if len(sub) and float(np.median(sub)).is_integer() else None
+    if m is not None:
+        below, same = _diff_rank(t, m)
+        lo_rank, hi_rank = (n - 1) // 2, n // 2  # the middle order statistics (0-based)
+        if below <= lo_rank and hi_rank < below + same:
+            return float(m)
+    return float(np.median(np.diff(t)))
+
+
 def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
     """The log's ``/imu`` samples checked (present, finite, strictly increasing in time): ``(t_ns,
-    dtheta_rad, dv_mps, median interval in ns, gaps)``, each gap ``{"t_s", "duration_s", "sample"}``."""
+    dtheta_rad, dv_mps, median interval in ns, gaps)``, each gap ``{"t_s", "duration_s", "sample"}``.
+    The time checks are numba passes over the record (no record-long temporaries)."""
     t, th, dv = log.imu_t_ns, log.imu_dtheta_rad, log.imu_dv_mps
     if t is None or len(t) < 2:
         raise SmootherError(f"{log.path}: no /imu samples (need raw IMU increments to smooth)")
     # the log's counts (QuantizedArray) are finite by construction
-    bad = np.zeros(len(t), bool) if isinstance(th, QuantizedArray) and isinstance(dv, QuantizedArray) else \
-        ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
-    d = np.diff(t)
-    if (d <= 0).any():
-        i = int(np.argmax(d <= 0)) + 1
-        what = "repeats the previous time stamp" if d[i - 1] == 0 else "goes backwards in time"
+    if not (isinstance(th, QuantizedArray) and isinstance(dv, QuantizedArray)):
+        bad = ~(np.isfinite(th).all(axis=1) & np.isfinite(dv).all(axis=1))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
+    t = np.ascontiguousarray(t, np.int64)
+    i = int(_first_not_increasing(t))
+    if i > 0:
+        what = "repeats the previous time stamp" if t[i] == t[i - 1] else "goes backwards in time"
         raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s {what} "
                             f"(previous {t[i - 1] / 1e9:.6f} s)")
-    dt_nom = float(np.median(d))
-    gap_idx = np.nonzero(d > 1.5 * dt_nom)[0] + 1
+    dt_nom = median_interval_ns(t)
+    # an interval d is a gap when d > 1.5 dt_nom; for integer d that is d > floor(1.5 dt_nom)
+    gap_idx = _gap_starts(t, np.int64(np.floor(1.5 * dt_nom)))
     gaps = [{"t_s": float(t[i - 1] / 1e9), "duration_s": float((t[i] - t[i - 1] - dt_nom) / 1e9), "sample": int(i)}
-            for i in gap_idx]
-    return t, th, dv, dt_nom, gaps
+            for i in gap_idx.tolist()]
+    return log.imu_t_ns, th, dv, dt_nom, gaps
 
 
 MOVING_SPEED_MPS = 1.0
