@@ -291,7 +291,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
         lively = [float(np.median(np.abs(np.diff(_sub(c).astype(float))))) / qc for c, qc in zip(kept, q)]
         L = int(np.argmax(lively))
         if lively[L] > ALIVE_MIN_COUNTS:
-            flat = _flat_steps(kept[L] if kept[L].dtype.kind == "f" else kept[L].astype(np.int64), 1.5 * q[L])
+            flat = _flat_steps(kept[L], 1.5 * q[L]) if kept[L].dtype.kind == "f" else _flat_steps_int(kept[L], 1.5 * q[L])
             fz = _frozen(kept, q, flat)
             if every:
                 frozen = fz
@@ -381,6 +381,19 @@ def _flat_steps(c, tol):
         out[0] = False
     for i in range(1, n):
         out[i] = abs(c[i] - c[i - 1]) <= tol
+    return out
+
+
+@numba.njit(cache=True)
+def _flat_steps_int(c, tol):
+    """:func:`_flat_steps` of integer counts (any width), their differences taken in int64 (no
+    wrap-around, no int64 copy of the column)."""
+    n = len(c)
+    out = np.empty(n, np.bool_)
+    if n:
+        out[0] = False
+    for i in range(1, n):
+        out[i] = abs(np.int64(c[i]) - np.int64(c[i - 1])) <= tol
     return out
 
 
