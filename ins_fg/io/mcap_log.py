@@ -66,6 +66,7 @@ except ImportError:  # pragma: no cover - orjson is a dependency; the standard l
 
 from ..errors import LogError
 from .atomic import atomic_open
+from .records import RecordTable
 from .schemas import schema
 from .utc import utc_iso
 
@@ -379,6 +380,9 @@ class VoyageLog:
     from: a metadata record's name (``ins_fg.run``, ``ins_fg.log``, ``ins_fg.start``),
     ``"argument"`` (the ``start_ns`` given to :func:`read_log`),
     ``"earliest log time"`` (with a warning) or ``"none"`` (no start and no message).
+    ``json_topics`` holds the JSON topics not read as arrays, each a :class:`RecordTable` (the
+    records as columns, read as a sequence of dicts; code that builds a log by hand may put
+    plain lists of dicts there).
     """
 
     path: Path
@@ -389,7 +393,7 @@ class VoyageLog:
     imu_t_ns: NDArray | None
     imu_dtheta_rad: NDArray | None
     imu_dv_mps: NDArray | None
-    json_topics: dict[str, list[dict]]
+    json_topics: dict[str, RecordTable]
     warnings: list[str]
     start_source: str = "none"
     log_time_ns: dict[str, NDArray] = field(default_factory=dict)
@@ -729,6 +733,9 @@ class _Collector:
         # long navigation topics, decoded NAV_BATCH messages at a time as they arrive:
         # topic -> [(first message index, NavSeries or the LogError its decoding raised, log times)]
         self.nav_batches: dict[str, list] = {}
+        # the other long JSON topics, likewise NAV_BATCH messages at a time, into columns:
+        # topic -> [(first message index, RecordTable or the LogError its decoding raised, log times)]
+        self.json_tables: dict[str, list] = {}
         self.nav_like: dict[str, bool] = {}
         self.schema_name: dict[str, str] = {}
         self.imu_blocks_hint = 0
@@ -823,16 +830,27 @@ class _Collector:
         return slot
 
     def _decode_nav(self, topic: str) -> None:
-        """Decode a long navigation topic's messages :data:`NAV_BATCH` at a time as they arrive,
-        so that a month of 1 Hz output is never held as millions of raw messages. Their times are
-        checked against the start at the end (:func:`_nav_batched`), and so is any error a batch
-        raised, in the order the topic's messages come."""
+        """Decode a long JSON topic's messages :data:`NAV_BATCH` at a time as they arrive, so that
+        a month of 1 Hz records is never held as millions of raw messages or dicts: a navigation
+        topic into :class:`NavSeries` columns, any other into a :class:`RecordTable`. Their times
+        are checked against the start at the end (:func:`_nav_batched`, :func:`_table_topic`),
+        and so is any error a batch raised, in the order the topic's messages come."""
         parts, lts = self.json[topic]
         like = self.nav_like.get(topic)
         if like is None:  # asked once, while parts[0] is still the topic's first message
             like = self.nav_like[topic] = (topic != "/fix" and self.schema_name.get(topic) != _FIX_SCHEMA
                                            and _looks_like_nav(parts[0]))
         if not like:
+            done = self.json_tables.setdefault(topic, [])
+            while len(parts) > NAV_BATCH:
+                i0 = done[-1][0] + NAV_BATCH if done else 0
+                sub, lt = parts[:NAV_BATCH], lts[:NAV_BATCH]
+                del parts[:NAV_BATCH], lts[:NAV_BATCH]
+                try:
+                    tab = RecordTable.from_records(_decode_json(self.path, topic, sub, lt, offset=i0))
+                except LogError as e:
+                    tab = e
+                done.append((i0, tab, np.array(lt, np.int64)))
             return
         done = self.nav_batches.setdefault(topic, [])
         while len(parts) > NAV_BATCH:
@@ -1316,7 +1334,11 @@ def _relative_times(path: Path, topic: str, recs: list[dict], lt: NDArray, start
 def _finite_t_s(path: Path, topic: str, recs: list[dict], lt, offset: int = 0) -> NDArray:
     """The records' ``t_s`` (s), NaN where a record has none; a value that is not a finite
     number is refused by message (``offset``: the topic's messages before ``recs``)."""
-    vals = [r.get("t_s") for r in recs]
+    return _finite_t_s_values(path, topic, [r.get("t_s") for r in recs], lt, offset)
+
+
+def _finite_t_s_values(path: Path, topic: str, vals: list, lt, offset: int = 0) -> NDArray:
+    """:func:`_finite_t_s` of the values (None: no ``t_s``)."""
     kinds = set(map(type, vals))
     ts = np.array(vals, float) if kinds <= {float, int, type(None)} else None
     if ts is None or not np.isfinite(ts).all():
@@ -1325,6 +1347,56 @@ def _finite_t_s(path: Path, topic: str, recs: list[dict], lt, offset: int = 0) -
                 raise LogError(f"{path}: message {offset + i + 1} on {topic} at log time {lt[i]} ns: t_s = {v!r} "
                                f"is not a finite number")
     return ts
+
+
+def _table_relative_times(path: Path, topic: str, table: RecordTable, lt: NDArray, start: int, source: str) -> NDArray:
+    """:func:`_relative_times` of a :class:`RecordTable`: a record without ``t_s`` (or with
+    ``null``) is given its log time (s since the start), in the table's column; the others are
+    checked against theirs. Returns every record's ``t_s``, (n,) s."""
+    rel_s = (lt - start) / 1e9
+    col = table._cols.get("t_s")
+    has = table.has("t_s")
+    if col is not None and col.kind == "array" and col.data.ndim == 1 and col.data.dtype.kind in "fi" \
+            and col.ov_idx is None:  # numbers throughout, the usual case: no Python value made
+        ts = col.data.astype(float)
+        ts[~has] = np.nan
+        bad = has & ~np.isfinite(ts)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise LogError(f"{path}: message {i + 1} on {topic} at log time {lt[i]} ns: t_s = {table[i]['t_s']!r} "
+                           f"is not a finite number")
+    else:
+        ts = _finite_t_s_values(path, topic, table.column("t_s", default=None, dtype=object).tolist(), lt)
+    miss = np.nonzero(np.isnan(ts))[0]
+    ts[miss] = rel_s[miss]
+    table._set_rows("t_s", miss, rel_s[miss])
+    _check_t_s(path, topic, ts, lt, start, source)
+    return ts
+
+
+def _table_topic(p: Path, topic: str, schema_name: str | None, parts: list[bytes], lts: list[int], batches: list,
+                 start: int, source: str) -> tuple[NDArray, RecordTable | None, dict | None]:
+    """A long JSON topic decoded in batches of :data:`NAV_BATCH` messages while reading
+    (``batches``, :meth:`_Collector._decode_nav`), then ``parts``, the rest: its log times, and
+    its :class:`RecordTable` (times checked and filled in as :func:`_relative_times` does), or
+    for ``/fix`` its arrays. Errors come in the order of one parse: bad JSON first, by message."""
+    for b in batches:
+        if isinstance(b[1], LogError):
+            raise b[1]
+    i_rest = batches[-1][0] + NAV_BATCH
+    tabs = [b[1] for b in batches]
+    if parts:
+        tabs.append(RecordTable.from_records(_decode_json(p, topic, parts, lts, offset=i_rest)))
+    lt = np.concatenate([b[2] for b in batches] + [np.array(lts, np.int64)])
+    batches.clear()
+    table = RecordTable.concat(tabs)
+    del tabs
+    if schema_name == _FIX_SCHEMA or topic == "/fix":
+        recs = list(table)
+        t_abs = _fix_times(p, topic, recs, lt)
+        return (lt, None, _fixes(p, topic, recs, t_abs, start, lt)) if topic == "/fix" else (lt, table, None)
+    _table_relative_times(p, topic, table, lt, start, source)
+    return lt, table, None
 
 
 def _check_t_s(path: Path, topic: str, ts: NDArray, lt: NDArray, start: int, source: str, offset: int = 0) -> None:
@@ -1473,7 +1545,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
                 col.warnings.append(f"{p}: {note}; the file was read front to back instead")
     start, source = _time_base(col, start_ns)
     nav: dict[str, NavSeries] = {}
-    json_recs: dict[str, list[dict]] = {}
+    json_recs: dict[str, RecordTable] = {}
     log_times: dict[str, NDArray] = {}
     fixes = None
     for topic in list(col.json):
@@ -1483,6 +1555,15 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
                     _looks_like_nav(parts[0])):
             log_times[topic] = np.concatenate([b[2] for b in done] + [np.array(lts, np.int64)])
             nav[topic] = _nav_batched(p, topic, parts, lts, start, source, done)
+            continue
+        tables = col.json_tables.pop(topic, [])
+        if tables:
+            log_times[topic], tab, fx = _table_topic(p, topic, col.schema_name.get(topic), parts, lts, tables, start,
+                                                     source)
+            if fx is not None:
+                fixes = fx
+            elif tab is not None:
+                json_recs[topic] = tab
             continue
         recs = _decode_json(p, topic, parts, lts)
         lt = np.array(lts, np.int64)
@@ -1502,7 +1583,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
             except (KeyError, TypeError, ValueError) as e:
                 raise LogError(f"{p}: {topic}: a navigation record lacks a field or has a bad one "
                                f"({type(e).__name__}: {e})") from None
-        json_recs[topic] = recs
+        json_recs[topic] = RecordTable.from_records(recs)
     imu = (None, None, None)
     if col.imu is not None and col.imu.n:
         t, th, dv, blk = col.imu.arrays()
@@ -1580,7 +1661,10 @@ def _looks_like_nav(part: bytes) -> bool:
     try:
         r = _json_loads(part)
     except ValueError:
-        return False
+        try:
+            r = json.loads(part)  # e.g. NaN, which json.dumps writes and orjson refuses
+        except ValueError:
+            return False
     return isinstance(r, dict) and all(k in r for k in _NAV_KEYS)
 
 
@@ -1784,7 +1868,7 @@ class MemoryLog:
         _, source = _time_base_of(self._meta, start)
         log_times: dict[str, NDArray] = {}
         nav: dict[str, NavSeries] = {}
-        json_recs: dict[str, list[dict]] = {}
+        json_recs: dict[str, RecordTable] = {}
         for topic, parts in self._nav.items():
             t = np.concatenate([p[0] for p in parts])
             log_times[topic] = start + t
@@ -1799,7 +1883,7 @@ class MemoryLog:
                 nav[topic] = _nav_from_records(recs, _relative_times(self.path, topic, recs, start + t, start, source))
                 continue
             _relative_times(self.path, topic, recs, start + t, start, source)
-            json_recs[topic] = recs
+            json_recs[topic] = RecordTable.from_records(recs)
         fixes = None
         for topic, parts in self._fix.items():
             t = np.concatenate([p[0] for p in parts])
