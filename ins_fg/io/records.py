@@ -367,6 +367,17 @@ class RecordTable(Sequence):
 
     __hash__ = None  # type: ignore[assignment]
 
+    def __add__(self, other):
+        """Concatenation with a list or another table gives a list of dicts, as lists do."""
+        if isinstance(other, (list, RecordTable)):
+            return list(self) + list(other)
+        return NotImplemented
+
+    def __radd__(self, other):
+        if isinstance(other, list):
+            return other + list(self)
+        return NotImplemented
+
     def __repr__(self) -> str:
         return f"RecordTable({self._n} records, fields {self.keys()})"
 
@@ -401,12 +412,13 @@ class RecordTable(Sequence):
         has = self.has(key) if col is not None else np.zeros(n, bool)
         every = bool(has.all())
         if not every and default is _NO_DEFAULT:
-            raise KeyError(f"{key!r} (record {int(np.argmin(has))} has no such field)")
+            raise KeyError(key)
         if col is not None and col.kind == "array":
-            if dtype is None and col.ov_idx is None and every:
+            plain = col.ov_idx is None and every
+            if dtype is None and plain:
                 return col.data.copy()
             dt = None if dtype is None else np.dtype(dtype)
-            if dt is not None and dt.kind == "f" and col.data.ndim == 1:  # as numpy converts the Python values
+            if dt is not None and dt.kind == "f" and (plain or col.data.ndim == 1):  # as numpy converts the values
                 out = col.data.astype(dt)
                 if col.ov_idx is not None:
                     out[col.ov_idx] = np.array(col.ov_val, dt)

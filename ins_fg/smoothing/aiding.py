@@ -7,10 +7,13 @@ each at its nearest node. They import neither the solver nor any problem.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
 from .. import frames
+from ..io.records import column
 from ..units import DEG
 from .config import SmootherConfig
 
@@ -141,16 +144,16 @@ def attach_fixes(fx: dict | None, fix_t: NDArray, fix_keep: NDArray, node_t: NDA
             "r_e": frames.ecef_from_lla(lat, lon, h), "cov": cov, "t_s": fix_t[ki], "use_v": (~vz).astype(float)}
 
 
-def log_speed_aids(recs: list, node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
+def log_speed_aids(recs: Sequence[dict], node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
                    sample_rep: NDArray, node_n: NDArray, rejected: list) -> dict | None:
     """The ``/log`` records (forward and starboard speed, each axis one measurement) attached to
     their nodes by :func:`attach_aids`, with ``axis`` (0 forward, 1 starboard), ``z`` (m/s),
     ``sigma`` (m/s) and ``through_water`` (an EM log, not a Doppler log over ground). Records
     with a non-finite speed or a non-positive sigma are listed in ``rejected``."""
-    lt = np.array([r["t_s"] for r in recs], float)
-    fwd = np.array([r["vel_fwd_mps"] if r["vel_fwd_mps"] is not None else np.nan for r in recs], float)
-    stb = np.array([r.get("vel_stbd_mps") if r.get("vel_stbd_mps") is not None else np.nan for r in recs], float)
-    sig = np.array([r.get("sigma_mps", 0.05) for r in recs], float)
+    lt = column(recs, "t_s", dtype=float)
+    fwd = column(recs, "vel_fwd_mps", dtype=float)  # null: NaN
+    stb = column(recs, "vel_stbd_mps", None, float)
+    sig = column(recs, "sigma_mps", 0.05, float)
     kind = recs[0].get("kind", "em")
     bad = ~(np.isfinite(fwd) & (sig > 0))
     for i in np.nonzero(bad)[0][:1000]:
@@ -171,13 +174,13 @@ def log_speed_aids(recs: list, node_t: NDArray, t_end_s: NDArray, cfg: SmootherC
     return logm
 
 
-def heading_aids(recs: list, node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
+def heading_aids(recs: Sequence[dict], node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
                  sample_rep: NDArray, node_n: NDArray) -> dict | None:
     """The ``/heading`` records attached to their nodes by :func:`attach_aids`, with ``z`` and
     ``sigma`` (rad); records with a non-finite heading or time or a non-positive sigma are left out."""
-    ht = np.array([r["t_s"] for r in recs], float)
-    hd = np.array([r["heading_deg"] for r in recs], float) * DEG
-    hs = np.array([r.get("sigma_deg", 0.1) for r in recs], float) * DEG
+    ht = column(recs, "t_s", dtype=float)
+    hd = column(recs, "heading_deg", dtype=float) * DEG
+    hs = column(recs, "sigma_deg", 0.1, float) * DEG
     good = np.nonzero(np.isfinite(hd) & (hs > 0) & np.isfinite(ht))[0]
     headm = attach_aids(ht[good], node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n)
     if headm is not None:
@@ -186,7 +189,7 @@ def heading_aids(recs: list, node_t: NDArray, t_end_s: NDArray, cfg: SmootherCon
     return headm
 
 
-def height_aids(recs: list | None, node_t: NDArray, dt_nom: float, cfg: SmootherConfig) -> dict:
+def height_aids(recs: Sequence[dict] | None, node_t: NDArray, dt_nom: float, cfg: SmootherConfig) -> dict:
     """The height measurements: minus the ``/depth`` records nearest to each node (within half an
     IMU interval and 0.5 s), or, without a depth gauge, sea level at every node with
     ``cfg.height_sigma_m`` (``cfg.height_reference = "sea_level"``), or none at all
@@ -194,9 +197,9 @@ def height_aids(recs: list | None, node_t: NDArray, dt_nom: float, cfg: Smoother
     ``sigma`` (m), ``topic``."""
     N = len(node_t)
     if recs:
-        dt_ = np.array([r["t_s"] for r in recs], float)
-        dd = np.array([r["depth_m"] for r in recs], float)
-        ds = np.array([r.get("sigma_m", 0.1) for r in recs], float)
+        dt_ = column(recs, "t_s", dtype=float)
+        dd = column(recs, "depth_m", dtype=float)
+        ds = column(recs, "sigma_m", 0.1, float)
         j, ok = nearest(dt_, node_t, max(0.5, 0.6 * dt_nom))
         good = ok & np.isfinite(dd[j]) & (ds[j] > 0)
         return {"node": np.nonzero(good)[0], "z": -dd[j][good], "sigma": ds[j][good], "topic": "/depth"}

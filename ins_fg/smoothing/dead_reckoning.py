@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from .. import earth, frames
 from ..errors import InsFgError
 from ..io.mcap_log import LogWriter, VoyageLog, read_log
+from ..io.records import column
 from ..units import DEG
 
 
@@ -41,10 +42,10 @@ def _aid_series(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         raise DeadReckoningError(f"{log.path}: no /heading topic: dead reckoning needs a heading reference")
     if not lg:
         raise DeadReckoningError(f"{log.path}: no /log topic: dead reckoning needs a speed log")
-    ht = np.array([r["t_s"] for r in hd], float)
-    h = np.array([r["heading_deg"] for r in hd], float) * DEG
-    lt = np.array([r["t_s"] for r in lg], float)
-    u = np.array([np.nan if r.get("vel_fwd_mps") is None else r["vel_fwd_mps"] for r in lg], float)
+    ht = column(hd, "t_s", dtype=float)
+    h = column(hd, "heading_deg", dtype=float) * DEG
+    lt = column(lg, "t_s", dtype=float)
+    u = column(lg, "vel_fwd_mps", None, float)  # missing or null: NaN
     okh, okl = np.isfinite(ht) & np.isfinite(h), np.isfinite(lt) & np.isfinite(u)
     ht, h, lt, u = ht[okh], h[okh], lt[okl], u[okl]
     oh, ol = np.argsort(ht, kind="stable"), np.argsort(lt, kind="stable")
@@ -171,7 +172,7 @@ def dead_reckoning_nav_log(log: VoyageLog, out_path: str | Path, t0_s: float, t1
         for topic, schema in (("/heading", "ins_fg.Heading"), ("/log", "ins_fg.LogSpeed")):
             recs = log.json_topics.get(topic) or []
             if recs:
-                w.write_json(topic, schema, np.round(np.array([r["t_s"] for r in recs]) * 1e9).astype(np.int64), recs)
+                w.write_json(topic, schema, np.round(column(recs, "t_s") * 1e9).astype(np.int64), recs)
     return out_path
 
 

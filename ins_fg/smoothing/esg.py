@@ -42,6 +42,7 @@ from .. import earth, frames
 from ..errors import InsFgError
 from ..ins.esg import C_ei_from_theta, C_pe_true
 from ..io.mcap_log import VoyageLog
+from ..io.records import column
 from ..rotations import exp_so3
 from ..sensors.esg import COEF_NAMES, COEF_SCALE_SI, COEF_UNITS
 from ..units import DEG, HOUR
@@ -211,12 +212,12 @@ def _readouts(log: VoyageLog, t: NDArray) -> dict:
         raise EsgSmoothError(f"{log.path}: no /ins/esg readouts: the ESG smoother needs the spin axes the INS read "
                              f"(ins_fg.EsgReadout)")
     try:
-        rt = np.array([r["t_s"] for r in recs], float)
-        s1 = np.array([r["spin_case_1"] for r in recs], float)
-        s2 = np.array([r["spin_case_2"] for r in recs], float)
-        dp = np.array([r["down_platform"] for r in recs], float)
-        wa = np.unwrap(np.array([r["wander_deg"] for r in recs], float) * DEG)
-        sd = np.unwrap(np.array([r["sidereal_angle_deg"] for r in recs], float) * DEG)
+        rt = column(recs, "t_s", dtype=float)
+        s1 = column(recs, "spin_case_1", dtype=float)
+        s2 = column(recs, "spin_case_2", dtype=float)
+        dp = column(recs, "down_platform", dtype=float)
+        wa = np.unwrap(column(recs, "wander_deg", dtype=float) * DEG)
+        sd = np.unwrap(column(recs, "sidereal_angle_deg", dtype=float) * DEG)
     except (KeyError, TypeError, ValueError) as e:
         raise EsgSmoothError(f"{log.path}: /ins/esg record without a usable field ({e}): expected t_s, spin_case_1, "
                              f"spin_case_2, down_platform, wander_deg, sidereal_angle_deg") from None

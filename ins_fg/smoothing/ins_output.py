@@ -44,6 +44,7 @@ from .. import earth, frames
 from ..errors import InsFgError
 from ..ins import error_model as em
 from ..io.mcap_log import VoyageLog
+from ..io.records import column
 from ..rotations import exp_so3
 from ..units import DEG, HOUR, MICRO_G
 from . import solver as sv
@@ -719,10 +720,10 @@ class InsOutputProblem:
         if not recs:
             return None
         nav = self.nav
-        lt = np.array([r["t_s"] for r in recs], float)
-        fwd = np.array([r["vel_fwd_mps"] if r.get("vel_fwd_mps") is not None else np.nan for r in recs], float)
-        stb = np.array([r.get("vel_stbd_mps") if r.get("vel_stbd_mps") is not None else np.nan for r in recs], float)
-        sig = np.array([r.get("sigma_mps", 0.05) for r in recs], float)
+        lt = column(recs, "t_s", dtype=float)
+        fwd = column(recs, "vel_fwd_mps", None, float)  # missing or null: NaN
+        stb = column(recs, "vel_stbd_mps", None, float)
+        sig = column(recs, "sigma_mps", 0.05, float)
         kind = recs[0].get("kind", "em")
         doppler = kind == "doppler" and np.isfinite(stb).any()
         good = np.isfinite(lt) & np.isfinite(fwd) & (sig > 0) & (np.isfinite(stb) if doppler else True)
@@ -786,9 +787,9 @@ class InsOutputProblem:
         if not recs:
             return None
         nav = self.nav
-        ht = np.array([r["t_s"] for r in recs], float)
-        hd = np.array([r["heading_deg"] for r in recs], float) * DEG
-        hs = np.array([r.get("sigma_deg", 0.1) for r in recs], float) * DEG
+        ht = column(recs, "t_s", dtype=float)
+        hd = column(recs, "heading_deg", dtype=float) * DEG
+        hs = column(recs, "sigma_deg", 0.1, float) * DEG
         good = np.isfinite(ht) & np.isfinite(hd) & (hs > 0)
         if (~good).any():
             self.rejected.append({"topic": "/heading", "t_s": float(ht[~good][0]),

@@ -56,6 +56,7 @@ from .. import progress as prog
 from ..ins import error_model as em
 from ..io.atomic import atomic_open
 from ..io.mcap_log import VoyageLog, log_end_ns, read_log
+from ..io.records import column, select
 from ..log_checks import check_log
 from ..units import HOUR
 from . import solver as sv
@@ -138,7 +139,10 @@ class _MemorySource:
         if lg.fixes is not None:
             m = (lg.fixes["t_s"] >= lo_s) & (lg.fixes["t_s"] <= hi_s)
             fixes = {k: v[m] for k, v in lg.fixes.items()}
-        js = {k: [r for r in v if lo_s <= r.get("t_s", -np.inf) <= hi_s] for k, v in lg.json_topics.items()}
+        js = {}
+        for k, v in lg.json_topics.items():
+            t_s = column(v, "t_s", -np.inf, float)
+            js[k] = select(v, (lo_s <= t_s) & (t_s <= hi_s))
         return VoyageLog(lg.path, lg.start_ns, lg.metadata, nav, fixes, None, None, None, js, list(lg.warnings),
                          lg.start_source)
 
@@ -177,8 +181,9 @@ def _trim(sub: VoyageLog, t_cut: float | None, t_prev: float | None, hi_s: float
             # a reset at the cut time is in the interval before it; an aid record half-way between
             # two nodes goes to the earlier (InsOutputProblem._aid_nodes)
             lo_t = None if t_cut is None else t_cut if topic == "/ins/reset" else t_aid
-            sub.json_topics[topic] = [r for r in sub.json_topics[topic]
-                                      if (lo_t is None or r["t_s"] > lo_t) and r["t_s"] <= top]
+            recs = sub.json_topics[topic]
+            t_s = column(recs, "t_s", dtype=float)
+            sub.json_topics[topic] = select(recs, ((t_s > lo_t) if lo_t is not None else True) & (t_s <= top))
     if has_reset:
         sub.json_topics.setdefault("/ins/reset", [])
     return sub, last

@@ -39,6 +39,7 @@ import numpy as np
 from .. import progress as prog
 from ..io.atomic import atomic_open
 from ..io.mcap_log import IMU_RANGE_MARGIN_NS, NavSeries, VoyageLog, log_end_ns, log_start_ns, read_log
+from ..io.records import column, select
 from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
@@ -93,7 +94,9 @@ def _window_log(sub: VoyageLog, t0_ns: int | None, t_cut_s: float, dt_nom_s: flo
         sub.fixes = {k: v[m] for k, v in sub.fixes.items()}
     for topic, early in (("/log", 0.0), ("/heading", 0.0), ("/depth", 0.5)):
         if topic in sub.json_topics:
-            sub.json_topics[topic] = [r for r in sub.json_topics[topic] if t_cut_s - early <= r["t_s"] <= hi_s]
+            recs = sub.json_topics[topic]
+            t_s = column(recs, "t_s", dtype=float)
+            sub.json_topics[topic] = select(recs, (t_cut_s - early <= t_s) & (t_s <= hi_s))
     return sub
 
 
@@ -430,7 +433,7 @@ class ReadAhead:
             m = (lt[topic] >= lo_ns) & (lt[topic] <= hi_ns)
             lt[topic] = lt[topic][m]
             if m.any():  # read_log has no entry for a topic without a message in the range
-                json_topics[topic] = [r for r, k in zip(recs, m.tolist()) if k]
+                json_topics[topic] = select(recs, m)
             else:
                 del lt[topic]
         fixes = g.fixes
