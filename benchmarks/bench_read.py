@@ -12,6 +12,16 @@ CPU: the machine may be shared) and of the process's peak RSS:
 
 ``old`` is the reader of the commit before the indexed one, kept below as :func:`old_read_log`
 (evaluate is run with it patched in).
+
+JSON topics as columns (issue 13, month-long voyages): ``--json-log LOG [--month LOG]`` instead
+compares the reader of another source tree (``--old-tree DIR``, default ``git archive main``,
+i.e. the records as one dict each) with this one, each run in a fresh process with that tree
+first on ``sys.path``, alternating old and new, ``--repeat`` times: wall and CPU time and peak
+RSS (VmHWM) of ``read_log(LOG, with_imu=False)`` (every JSON topic), of ``read_log(LOG,
+topics=["/log", "/heading"])`` and, with ``--month``, of ``read_log(MONTH, compact_imu=True)``
+(the raw-IMU batch smoother's read of a month-long log). Example::
+
+    .venv/bin/python benchmarks/bench_read.py --json-log /tmp/d3.mcap --month /tmp/month_30d_50hz.mcap
 """
 from __future__ import annotations
 
@@ -182,14 +192,87 @@ def ensure_log(log: Path) -> None:
     print(f"simulated {log} in {time.perf_counter() - t:.1f} s")
 
 
+# ------------------------------------------------------------- JSON topics as columns
+JSON_CASES = {
+    "json": "read_log(LOG, with_imu=False)",
+    "aids": "read_log(LOG, topics=['/log', '/heading'])",
+    "month": "read_log(LOG, compact_imu=True)",
+}
+_JSON_CHILD = """
+import json, resource, sys, time
+sys.path.insert(0, {tree!r})
+import ins_fg
+assert ins_fg.__file__.startswith({tree!r}), ins_fg.__file__
+from ins_fg.io.mcap_log import read_log
+LOG = {log!r}
+t, c = time.perf_counter(), time.process_time()
+out = {call}
+wall, cpu = time.perf_counter() - t, time.process_time() - c
+n = sum(len(v) for v in out.json_topics.values())
+hwm = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps({{"wall_s": wall, "cpu_s": cpu, "hwm_mb": hwm / 1024, "records": n,
+                  "kind": type(next(iter(out.json_topics.values()), [])).__name__}}))
+"""
+
+
+def run_json_case(tree: Path, case: str, log: Path) -> dict:
+    """One JSON-topics case in a fresh process that imports ``ins_fg`` from ``tree``."""
+    code = _JSON_CHILD.format(tree=str(tree), log=str(log), call=JSON_CASES[case])
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(tree), env=env)
+    if out.returncode != 0:
+        raise SystemExit(f"{tree} {case} failed:\n{out.stderr}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def old_tree(ref: str = "main") -> Path:
+    """The source tree of ``ref`` (``git archive``) in a temporary directory."""
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="bench_read_old_"))
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(d)], input=arch, check=True)
+    return d
+
+
+def json_main(a) -> None:
+    old = Path(a.old_tree) if a.old_tree else old_tree(a.old_ref)
+    cases = [("json", Path(a.json_log)), ("aids", Path(a.json_log))] + ([("month", Path(a.month))] if a.month else [])
+    if a.cases:
+        cases = [c for c in cases if c[0] in a.cases.split(",")]
+    print(f"old: {old}; new: {ROOT}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; "
+          f"medians of {a.repeat} runs (old and new alternating), each in a fresh process")
+    print(f"{'case':<50}{'reader':<8}{'wall s':>8}{'cpu s':>8}{'peak RSS MB':>13}{'records':>10}  kind")
+    for case, log in cases:
+        runs: dict[str, list] = {"old": [], "new": []}
+        for _ in range(a.repeat if case != "month" else a.month_repeat):
+            for name, tree in (("old", old), ("new", ROOT)):
+                runs[name].append(run_json_case(tree, case, log))
+        for name in ("old", "new"):
+            r = runs[name]
+            med = {k: statistics.median(x[k] for x in r) for k in ("wall_s", "cpu_s", "hwm_mb")}
+            label = JSON_CASES[case].replace("LOG", log.name)
+            print(f"{label:<50}{name:<8}{med['wall_s']:>8.2f}{med['cpu_s']:>8.2f}{med['hwm_mb']:>13.0f}"
+                  f"{r[0]['records']:>10}  {r[0]['kind']}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default=str(ROOT / "out" / "bench24.mcap"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--child", nargs=2, metavar=("READER", "CASE"), help=argparse.SUPPRESS)
+    ap.add_argument("--json-log", help="compare the JSON-topic reading of --old-tree with this tree's on this log")
+    ap.add_argument("--month", help="with --json-log: also read_log(MONTH, compact_imu=True)")
+    ap.add_argument("--month-repeat", type=int, default=1)
+    ap.add_argument("--old-tree", help="the source tree to compare with (default: git archive --old-ref)")
+    ap.add_argument("--old-ref", default="main")
+    ap.add_argument("--cases", help="with --json-log: only these cases (comma-separated: json, aids, month)")
     a = ap.parse_args()
     if a.child:
         child(a.child[0], a.child[1], a.log)
+        return
+    if a.json_log:
+        json_main(a)
         return
     log = Path(a.log)
     ensure_log(log)

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import LogError
+from .io.records import RecordTable
 from .frames import rot_x, rot_y, rot_z
 from .units import ARCSEC, DEG, PPM
 
@@ -425,6 +426,9 @@ def table_track(log, topic: str = "/imu/table") -> TableTrack | None:
     if mode not in TABLE_AXES:
         raise LogError(f"{where} record 0: 'mode' must be one of {', '.join(TABLE_AXES)}, got {mode!r}")
     k = TABLE_AXES[mode]
+    fast = _table_columns(recs, mode, k)
+    if fast is not None:
+        return TableTrack(mode, fast[0], np.unwrap(fast[1] * DEG, axis=0))
     t = np.empty(len(recs))
     a = np.empty((len(recs), k))
     for i, r in enumerate(recs):
@@ -446,6 +450,26 @@ def table_track(log, topic: str = "/imu/table") -> TableTrack | None:
             raise LogError(f"{where} record {i}: t_s = {float(t[i])!r} is not after the previous record's "
                            f"{float(t[i - 1])!r}")
     return TableTrack(mode, t, np.unwrap(a * DEG, axis=0))
+
+
+def _table_columns(recs, mode: str, k: int) -> tuple[NDArray, NDArray] | None:
+    """``t_s`` (n,) and ``angles_deg`` (n, k) of a :class:`~ins_fg.io.records.RecordTable` of
+    table readings, read by column, if every record is good (one mode, ``k`` numbers, finite
+    values, increasing times); else None, and :func:`table_track` goes record by record to name
+    the first bad one."""
+    if not isinstance(recs, RecordTable) or not all(recs.has(f).all() for f in ("t_s", "mode", "angles_deg")):
+        return None
+    try:
+        t, a = recs.column("t_s"), recs.column("angles_deg")
+    except ValueError:  # lists of different lengths
+        return None
+    if (t.dtype.kind not in "fi" or a.dtype.kind not in "fi" or a.shape != (len(recs), k)
+            or not np.all(recs.column("mode", dtype=object) == mode)):
+        return None
+    t, a = t.astype(float), a.astype(float)
+    if not (np.isfinite(t).all() and np.isfinite(a).all() and np.all(np.diff(t) > 0)):
+        return None
+    return t, a
 
 
 def _profile(tau: NDArray, ramp: float) -> tuple[NDArray, NDArray]:

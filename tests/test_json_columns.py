@@ -242,3 +242,26 @@ def test_bad_messages_are_named(tmp_path, monkeypatch, batch, bad, match):
         p2 = _write(tmp_path / "w.mcap", "/depth", recs, raw={10: bad})
         with pytest.raises(LogError, match=match.replace("message 4", "message 11")):
             read_log(p2)
+
+
+def test_table_track_by_column_equals_record_by_record():
+    """The rotation-table angles read by column (a table) equal those read record by record (a
+    list); a bad record in a table is still named by the record-by-record check."""
+    from types import SimpleNamespace
+
+    from ins_fg.modulation import table_track
+
+    recs = [{"t_s": i * 0.1, "mode": "dual_axis", "angles_deg": [i * 7.0 % 360, (i * 3) % 360 - 180.0]}
+            for i in range(500)]
+    a = table_track(SimpleNamespace(path="f.mcap", json_topics={"/imu/table": recs}))
+    b = table_track(SimpleNamespace(path="f.mcap", json_topics={"/imu/table": RecordTable.from_records(recs)}))
+    assert a.mode == b.mode == "dual_axis"
+    assert np.array_equal(a.t_s, b.t_s) and np.array_equal(a.angles_rad, b.angles_rad)
+    for i, change, match in ((123, {"t_s": 12.2}, r"record 123: t_s = 12\.2 is not after"),
+                             (7, {"angles_deg": [1.0]}, r"record 7: 'angles_deg' must hold 2 numbers"),
+                             (300, {"mode": "single_axis"}, r"record 300: mode 'single_axis' differs"),
+                             (42, {"angles_deg": [float("nan"), 0.0]}, r"record 42 \(t_s = 4\.2\): non-finite value")):
+        bad = [dict(r) for r in recs]
+        bad[i].update(change)
+        with pytest.raises(LogError, match=match):
+            table_track(SimpleNamespace(path="f.mcap", json_topics={"/imu/table": RecordTable.from_records(bad)}))
