@@ -144,12 +144,15 @@ def _exact_array(rows: list) -> NDArray | None:
 def _build(vals: list) -> _Column:
     """A column from one value per row (:data:`_ABSENT` where the row has no such field)."""
     n = len(vals)
-    counts = Counter(map(type, vals))
-    counts.pop(_AbsentType, None)
-    if not counts:
-        return _Column("const", None)
-    T = max(counts, key=counts.__getitem__)
-    pure = len(counts) == 1 and counts[T] == n
+    types = set(map(type, vals))
+    if len(types) == 1 and _AbsentType not in types:
+        T, pure = types.pop(), True
+    else:
+        counts = Counter(map(type, vals))
+        counts.pop(_AbsentType, None)
+        if not counts:
+            return _Column("const", None)
+        T, pure = max(counts, key=counts.__getitem__), False
     odd = None if pure else [i for i, v in enumerate(vals) if type(v) is not T and v is not _ABSENT]
 
     def overrides():
@@ -257,15 +260,19 @@ class RecordTable(Sequence):
         n = len(recs)
         if not n:
             return cls(0, [], None, {})
-        lay: dict[tuple, int] = {}
-        ids = [lay.setdefault(tuple(r), len(lay)) for r in recs]
-        layouts = list(lay)
+        distinct = set(map(tuple, recs))
+        if len(distinct) == 1:  # the usual case: every record has the same keys in the same order
+            layouts, ids = [distinct.pop()], None
+        else:
+            lay: dict[tuple, int] = {}
+            ids = [lay.setdefault(tuple(r), len(lay)) for r in recs]
+            layouts = list(lay)
         keys = list(dict.fromkeys(chain.from_iterable(layouts)))
         cols = {}
         for k in keys:
-            vals = list(map(itemgetter(k), recs)) if len(layouts) == 1 else [r.get(k, _ABSENT) for r in recs]
+            vals = list(map(itemgetter(k), recs)) if ids is None else [r.get(k, _ABSENT) for r in recs]
             cols[k] = _build(vals)
-        return cls(n, layouts, _small_ids(ids, len(layouts)), cols)
+        return cls(n, layouts, None if ids is None else _small_ids(ids, len(layouts)), cols)
 
     @classmethod
     def concat(cls, tables: list["RecordTable"]) -> "RecordTable":
