@@ -30,8 +30,22 @@ def nearest(t_meas_s: NDArray, node_t_s: NDArray, tol_s: float) -> tuple[NDArray
     return j, ok
 
 
-def attach_aids(t_meas_s: NDArray, node_t_s: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track,
-                 dt_nom: float, sample_rep: NDArray, node_n: NDArray) -> dict | None:
+def samples_before_ns(t_ns: NDArray, t_s: NDArray) -> NDArray:
+    """How many of the sample end times ``t_ns`` (ns, increasing) lie before each time ``t_s``
+    (s): ``np.searchsorted(t_ns / 1e9, t_s)``, without the record-long float copy (an integer
+    time lies before ``t`` exactly when it lies before ``ceil(t * 1e9)``)."""
+    return np.searchsorted(t_ns, np.ceil(np.asarray(t_s, float) * 1e9).astype(np.int64), side="left")
+
+
+def is_gap_sample(gap_at: NDArray, samp: NDArray) -> NDArray:
+    """Which of the sample indices ``samp`` bridge an IMU gap (``gap_at``: those samples, sorted)."""
+    pos = np.searchsorted(gap_at, samp)
+    return (pos < len(gap_at)) & (gap_at[np.minimum(pos, max(len(gap_at) - 1, 0))] == samp) if len(gap_at) else \
+        np.zeros(len(samp), bool)
+
+
+def attach_aids(t_meas_s: NDArray, node_t_s: NDArray, t_ns: NDArray, cfg: SmootherConfig, track,
+                 dt_nom: float, gap_at: NDArray, node_n: NDArray) -> dict | None:
     """Attach aiding samples (times ``t_meas_s``, s) to their nearest nodes.
 
     Returns a dict with ``node``, ``t_s``, ``sample`` (the IMU sample that ends nearest to the
@@ -49,14 +63,13 @@ def attach_aids(t_meas_s: NDArray, node_t_s: NDArray, t_end_s: NDArray, cfg: Smo
         node = np.zeros(len(t_meas_s), int)
     if cfg.aids_at_nodes_only:
         inside &= np.abs(node_t_s[node] - t_meas_s) <= max(0.5, 0.6 * dt_nom)
-    samp_all = np.clip(np.searchsorted(t_end_s, t_meas_s - 0.5 * dt_nom), 0, len(t_end_s) - 1)
+    samp_all = np.clip(samples_before_ns(t_ns, t_meas_s - 0.5 * dt_nom), 0, len(t_ns) - 1)
     # no IMU gap between a sample and its node: the hull's motion across a gap is not known
     # (the samples that bridge a gap, and how many of them lie in (lo, hi]: no record-long count)
-    gap_at = np.flatnonzero(sample_rep > 1)
-    node_samp = np.clip(node_n[node] - 1, 0, len(t_end_s) - 1)
+    node_samp = np.clip(node_n[node] - 1, 0, len(t_ns) - 1)
     lo, hi = np.minimum(samp_all, node_samp), np.maximum(samp_all, node_samp)
     inside &= np.searchsorted(gap_at, hi, side="right") == np.searchsorted(gap_at, lo, side="right")
-    inside &= sample_rep[samp_all] == 1
+    inside &= ~is_gap_sample(gap_at, samp_all)
     keep = np.nonzero(inside)[0]
     if len(keep) == 0:
         return None
@@ -145,8 +158,8 @@ def attach_fixes(fx: dict | None, fix_t: NDArray, fix_keep: NDArray, node_t: NDA
             "r_e": frames.ecef_from_lla(lat, lon, h), "cov": cov, "t_s": fix_t[ki], "use_v": (~vz).astype(float)}
 
 
-def log_speed_aids(recs: Sequence[dict], node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
-                   sample_rep: NDArray, node_n: NDArray, rejected: list) -> dict | None:
+def log_speed_aids(recs: Sequence[dict], node_t: NDArray, t_ns: NDArray, cfg: SmootherConfig, track, dt_nom: float,
+                   gap_at: NDArray, node_n: NDArray, rejected: list) -> dict | None:
     """The ``/log`` records (forward and starboard speed, each axis one measurement) attached to
     their nodes by :func:`attach_aids`, with ``axis`` (0 forward, 1 starboard), ``z`` (m/s),
     ``sigma`` (m/s) and ``through_water`` (an EM log, not a Doppler log over ground). Records
@@ -168,22 +181,22 @@ def log_speed_aids(recs: Sequence[dict], node_t: NDArray, t_end_s: NDArray, cfg:
     order = np.argsort(lt[idx], kind="stable")
     idx, axes = idx[order], axes[order]
     z = np.where(axes == 0, fwd[idx], stb[idx])
-    logm = attach_aids(lt[idx], node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n)
+    logm = attach_aids(lt[idx], node_t, t_ns, cfg, track, dt_nom, gap_at, node_n)
     if logm is not None:
         keep = logm.pop("keep")
         logm.update({"axis": axes[keep], "z": z[keep], "sigma": sig[idx][keep], "through_water": kind == "em"})
     return logm
 
 
-def heading_aids(recs: Sequence[dict], node_t: NDArray, t_end_s: NDArray, cfg: SmootherConfig, track, dt_nom: float,
-                 sample_rep: NDArray, node_n: NDArray) -> dict | None:
+def heading_aids(recs: Sequence[dict], node_t: NDArray, t_ns: NDArray, cfg: SmootherConfig, track, dt_nom: float,
+                 gap_at: NDArray, node_n: NDArray) -> dict | None:
     """The ``/heading`` records attached to their nodes by :func:`attach_aids`, with ``z`` and
     ``sigma`` (rad); records with a non-finite heading or time or a non-positive sigma are left out."""
     ht = column(recs, "t_s", dtype=float)
     hd = column(recs, "heading_deg", dtype=float) * DEG
     hs = column(recs, "sigma_deg", 0.1, float) * DEG
     good = np.nonzero(np.isfinite(hd) & (hs > 0) & np.isfinite(ht))[0]
-    headm = attach_aids(ht[good], node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n)
+    headm = attach_aids(ht[good], node_t, t_ns, cfg, track, dt_nom, gap_at, node_n)
     if headm is not None:
         keep = headm.pop("keep")
         headm.update({"z": hd[good][keep], "sigma": hs[good][keep]})

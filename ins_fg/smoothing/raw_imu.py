@@ -166,7 +166,7 @@ class Prepared:
     sf_prior: tuple | None = None    # (gyro (3,), accel (3,)) scale-factor prior sigmas, or None
     C_sb: NDArray | None = None      # (N, 3, 3) IMU (sensor) to hull at each node; None: fixed IMU
     h_ref_samples: NDArray | None = None  # (n,) depth-gauge height reference per sample, m
-    sample_rep: NDArray | None = None     # (n,) nominal sample intervals each sample covers (> 1 after a gap)
+    gap_reps: tuple | None = None         # (sample indices, nominal intervals each covers (> 1)): the samples after a gap
     start: dict | None = None             # a fixed-lag window's start (:func:`prepare`), else None
     record_totals: dict | None = None     # kept by :func:`release_record` once the raw record is dropped
 
@@ -447,9 +447,10 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
         for i, fac in zip(gap_at.tolist(), gap_fac.tolist()):
             dth[i] *= fac
             dvv[i] *= fac
-    sample_rep = np.ones(len(t), np.int32)
-    for i, fac in zip(gap_at.tolist(), gap_fac.tolist()):
-        sample_rep[i] = max(int(round(fac)), 1)
+    # the samples after a gap and how many nominal intervals each stands for (no per-sample array)
+    reps = np.array([max(int(round(fac)), 1) for fac in gap_fac.tolist()], np.int32)
+    big = reps > 1
+    gap_reps = (gap_at[big].astype(np.int64), reps[big])
     for g in gaps:
         warnings.append(f"/imu gap of {g['duration_s']:.3f} s after t = {g['t_s']:.3f} s: bridged by holding the "
                         f"last rate, with extra process noise")
@@ -458,15 +459,14 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
     fx = log.fixes
     fix_t, fix_keep = aiding.select_fixes(fx, t0_ns / 1e9, t[-1] / 1e9, cfg, rejected, warnings)
     # nodes: a regular grid, plus every kept fix, snapped to IMU sample ends
-    t_end_s = t / 1e9
     # the grid runs from the voyage's first node (a fixed-lag window keeps the voyage's grid)
     k_first = int(np.ceil((t0_ns - grid_t0_ns) / 1e9 / cfg.node_interval_s - 1e-9))
     grid = grid_t0_ns / 1e9 + cfg.node_interval_s * np.arange(
-        k_first, int(np.floor((t_end_s[-1] - grid_t0_ns / 1e9) / cfg.node_interval_s + 1e-9)) + 1)
+        k_first, int(np.floor((t[-1] / 1e9 - grid_t0_ns / 1e9) / cfg.node_interval_s + 1e-9)) + 1)
     grid = np.r_[t0_ns / 1e9, grid]
     extra = np.maximum(fix_t[fix_keep], t0_ns / 1e9) if len(fix_t) else np.zeros(0)
-    want = np.unique(np.r_[grid, extra, t_end_s[-1]])
-    n_at = np.searchsorted(t_end_s, want - 0.5 * dt_nom, side="left") + 1  # samples consumed
+    want = np.unique(np.r_[grid, extra, t[-1] / 1e9])
+    n_at = aiding.samples_before_ns(t, want - 0.5 * dt_nom) + 1  # samples consumed
     n_at = np.where(want <= t0_ns / 1e9 + 0.5 * dt_nom, 0, np.clip(n_at, 0, n_samp))
     node_n = np.unique(n_at)
     node_t = np.where(node_n == 0, t0_ns, t[np.maximum(node_n - 1, 0)]) / 1e9
@@ -517,10 +517,10 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
         recs = None  # a window keeps the voyage's state layout: no log in its first window, none at all
     use_aux = bool(recs) if start is None else bool(start["use_aux"])
     if recs:
-        logm = aiding.log_speed_aids(recs, node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n, rejected)
+        logm = aiding.log_speed_aids(recs, node_t, t, cfg, track, dt_nom, gap_reps[0], node_n, rejected)
     recs = log.json_topics.get("/heading") if cfg.use_heading else None
     if recs:
-        headm = aiding.heading_aids(recs, node_t, t_end_s, cfg, track, dt_nom, sample_rep, node_n)
+        headm = aiding.heading_aids(recs, node_t, t, cfg, track, dt_nom, gap_reps[0], node_n)
     heightm = aiding.height_aids(log.json_topics.get("/depth"), node_t, dt_nom, cfg)
     h_ref_samples = None
     if heightm["topic"] == "/depth" and len(heightm["node"]):
@@ -544,7 +544,7 @@ def prepare(log: VoyageLog, cfg: SmootherConfig, start: dict | None = None) -> P
                   np.full(3, cfg.init_pos_sigma_m), np.full(3, vel_sig)]
     return Prepared(t0_ns, node_n, node_t, pre, acc_proc, gyr_proc, use_aux, fixes, logm, headm, heightm, zupt, x0,
                     prior, gaps, rejected, warnings, cfg, t, dth, dvv, dt_nom, n_thinned, pre_whiten, mean_input,
-                    sf_prior, C_sb, h_ref_samples, sample_rep, start)
+                    sf_prior, C_sb, h_ref_samples, gap_reps, start)
 
 
 PREINTEGRATE_SPAN = 1 << 20
@@ -586,6 +586,19 @@ def _preintegrate_ranges(dth, dvv, t: NDArray, t0_ns: int, node_n: NDArray, M: i
 
 
 _NO_REP = np.zeros(0, np.int64)  # dead_reckon_kernel: every sample one nominal interval
+
+
+def sample_reps(gap_reps: tuple, a: int, b: int) -> NDArray:
+    """The nominal intervals each of the samples ``[a, b)`` stands for (:attr:`Prepared.gap_reps`:
+    1, or more for a sample after a gap), as :func:`dead_reckon_kernel` takes them: ``_NO_REP``
+    when every one is 1."""
+    at, rep = gap_reps
+    i, j = np.searchsorted(at, [a, b])
+    if i == j:
+        return _NO_REP
+    out = np.ones(b - a, np.int32)
+    out[at[i:j] - a] = rep[i:j]
+    return out
 _NO_H = np.zeros(0)  # ... no height reference per sample
 
 
@@ -627,8 +640,7 @@ def dead_reckon(p: Prepared, L: Layout, C0: NDArray, r0: NDArray, v0: NDArray, b
         C[1:], r[1:], v[1:] = C0, r0, v0
         x0 = strapdown.initial_state(r0, v0, C0) if state is None else state.copy()
         return (C, r, v, x0) if return_state else (C, r, v)
-    rep = p.sample_rep[a:b]
-    rep = rep if bool((rep > 1).any()) else _NO_REP  # a sample that bridges a gap counts as that many
+    rep = sample_reps(p.gap_reps, a, b)  # a sample that bridges a gap counts as that many
     dth, dvv = p.dth_rad[a:b], p.dv_mps[a:b]
     h_ref = p.h_ref_samples[a:b] if p.h_ref_samples is not None else _NO_H
     sf6 = np.zeros(6) if L.sf is None else np.r_[aux0[L.sf_g_cols], aux0[L.sf_a_cols]]
@@ -1622,7 +1634,7 @@ def release_record(p: Prepared, log: VoyageLog) -> None:
     summary reports of them (:meth:`Prepared.imu_totals`)."""
     p.record_totals = p.imu_totals()
     p.dth_rad = p.dv_mps = p.imu_t_ns = None  # type: ignore[assignment]
-    p.h_ref_samples = p.sample_rep = None
+    p.h_ref_samples = None
     log.imu_t_ns = log.imu_dtheta_rad = log.imu_dv_mps = None
 
 
