@@ -42,9 +42,12 @@ def position_fix(C_eb: NDArray, r_e_m: NDArray, fix_r_e_m: NDArray, fix_lat_rad:
     return res, W @ C_ne @ J
 
 
-def height(r_e_m: NDArray, height_ref_m: NDArray, sigma_m: NDArray) -> tuple[NDArray, NDArray]:
-    """Geodetic height against a reference (sea level, or minus a depth-gauge depth)."""
-    lat, lon, h = frames.lla_from_ecef(r_e_m)
+def height(r_e_m: NDArray, height_ref_m: NDArray, sigma_m: NDArray,
+           lla: tuple[NDArray, NDArray, NDArray] | None = None) -> tuple[NDArray, NDArray]:
+    """Geodetic height against a reference (sea level, or minus a depth-gauge depth). ``lla``:
+    the geodetic latitude, longitude (rad) and height (m) of ``r_e_m`` when the caller has them
+    (else computed here)."""
+    lat, lon, h = frames.lla_from_ecef(r_e_m) if lla is None else lla
     s = np.asarray(sigma_m, float)
     res = ((h - height_ref_m) / s)[:, None]
     J = np.zeros((len(h), 1, 9))
@@ -52,14 +55,19 @@ def height(r_e_m: NDArray, height_ref_m: NDArray, sigma_m: NDArray) -> tuple[NDA
     return res, J
 
 
-def heading(C_eb: NDArray, r_e_m: NDArray, heading_rad: NDArray, sigma_rad: NDArray) -> tuple[NDArray, NDArray]:
+def heading(C_eb: NDArray, r_e_m: NDArray, heading_rad: NDArray, sigma_rad: NDArray,
+            C_ne: NDArray | None = None) -> tuple[NDArray, NDArray]:
     """True heading (gyrocompass or GNSS compass), wrapped residual.
 
     The dependence of heading on position (the north direction moves with the ship) is left out
     of the Jacobian: about 1.6e-7 rad per metre at 45 deg, far below any compass's noise.
+    ``C_ne`` (n, 3, 3): ECEF to the NED frame at ``r_e_m``, when the caller has it (else
+    computed here from the geodetic latitude and longitude of ``r_e_m``).
     """
-    lat, lon, _ = frames.lla_from_ecef(r_e_m)
-    c = np.swapaxes(frames.C_en(lat, lon), -1, -2) @ C_eb
+    if C_ne is None:
+        lat, lon, _ = frames.lla_from_ecef(r_e_m)
+        C_ne = np.swapaxes(frames.C_en(lat, lon), -1, -2)
+    c = C_ne @ C_eb
     psi = np.arctan2(c[:, 1, 0], c[:, 0, 0])
     s = np.asarray(sigma_rad, float)
     res = (((psi - heading_rad + np.pi) % (2 * np.pi)) - np.pi) / s
@@ -88,8 +96,11 @@ def log_speed(C_eb: NDArray, v_e_mps: NDArray, aux: NDArray, meas_mps: NDArray, 
     pred = (1.0 + k) * v_b[idx, axes]
     res = ((pred - meas_mps) / s)[:, None]
     J = np.zeros((n, 1, 9))
-    dvb_dth = skew(v_b)  # d v_b = [v_b]x dtheta
-    J[:, 0, 0:3] = (1.0 + k)[:, None] * dvb_dth[idx, axes, :]
+    # d v_b = [v_b]x dtheta: the row of the skew matrix on each log's axis, without the matrices
+    zero = np.zeros(n)
+    rows = ((zero, -v_b[:, 2], v_b[:, 1]), (v_b[:, 2], zero, -v_b[:, 0]), (-v_b[:, 1], v_b[:, 0], zero))
+    dvb_dth = np.stack([np.choose(axes, [rows[0][c], rows[1][c], rows[2][c]]) for c in range(3)], axis=1)
+    J[:, 0, 0:3] = (1.0 + k)[:, None] * dvb_dth
     J[:, 0, 6:9] = (1.0 + k)[:, None] * CbeT[idx, axes, :]
     Ja = np.zeros((n, 1, AUX_DIM))
     if through_water:

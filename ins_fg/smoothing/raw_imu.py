@@ -315,15 +315,41 @@ def aid_attitude(p: Prepared, x, aid: dict, m: NDArray):
     velocity change to the measurement is ``C_node u + w`` (specific force resolved at the node,
     plus gravity and Coriolis), so a tilt of the node turns it."""
     i = np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m)  # gather once, not mask each array
-    k = aid["node"][i]
-    M = aid["dC"][i]
+    i = np.ascontiguousarray(i, np.int64)
+    full = len(i) == len(aid["node"]) and (len(i) == 0 or (i[0] == 0 and i[-1] == len(i) - 1))  # every aid, in order
     if aid["C_sb"] is not None:
-        M = M @ aid["C_sb"][i]
-    Ck = x.C[k]
-    u = aid["u"][i]
-    Cu = np.einsum("nij,nj->ni", Ck, u)
-    # -C [u]x, row by row: row r of C [u]x is C[r] x u
-    return Ck @ M, x.v[k] + Cu + aid["w"][i], M, -np.cross(Ck, u[:, None, :])
+        M, iM = aid["dC"][i] @ aid["C_sb"][i], np.arange(len(i))
+    else:
+        M, iM = (aid["dC"], i) if full else (aid["dC"][i], np.arange(len(i)))
+    C_all, off = (x.C.a, x.C.off) if isinstance(x.C, _ShiftedArray) else (x.C, 0)
+    v_all = x.v.a if isinstance(x.v, _ShiftedArray) else x.v
+    C_use, v_use, dv_dth = _aid_products(C_all, v_all, off, aid["node"], i, M, iM, aid["u"], aid["w"])
+    return C_use, v_use, M, dv_dth
+
+
+@numba.njit(cache=True)
+def _aid_products(C, v, off, node, i, M, iM, u, w):
+    """:func:`aid_attitude`'s products for the aids ``i`` (node ``node[i]``, row ``node[i] - off``
+    of the node arrays ``C``, ``v``; ``M[iM]``): ``C_k M``, ``v_k + C_k u + w`` and
+    ``-C_k [u]x`` (row ``r`` of ``C [u]x`` is ``C[r] x u``), in one pass without gathered copies."""
+    n = len(i)
+    C_use = np.empty((n, 3, 3))
+    v_use = np.empty((n, 3))
+    dv = np.empty((n, 3, 3))
+    for q in range(n):
+        a = i[q]
+        k = node[a] - off
+        mq = iM[q]
+        u0, u1, u2 = u[a, 0], u[a, 1], u[a, 2]
+        for r in range(3):
+            c0, c1, c2 = C[k, r, 0], C[k, r, 1], C[k, r, 2]
+            for c in range(3):
+                C_use[q, r, c] = c0 * M[mq, 0, c] + c1 * M[mq, 1, c] + c2 * M[mq, 2, c]
+            v_use[q, r] = v[k, r] + (c0 * u0 + c1 * u1 + c2 * u2) + w[a, r]
+            dv[q, r, 0] = -(c1 * u2 - c2 * u1)
+            dv[q, r, 1] = -(c2 * u0 - c0 * u2)
+            dv[q, r, 2] = -(c0 * u1 - c1 * u0)
+    return C_use, v_use, dv
 
 
 def check_ins_kind(log: VoyageLog) -> None:
@@ -1232,19 +1258,26 @@ def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, in
             bb[q, 9 + nz + t] = r_aux[q, t]
 
 
+BLOCK_KINDS = ("between", "prior", "height", "fix", "heading", "log", "current_level", "zupt")
+"""The kinds of :func:`residual_blocks`, in the order it lists them."""
+
+
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
                     fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
-                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True):
+                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True, kinds=None):
     """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
     factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
     ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
-    (n, rows, D), b (n, rows). ``x`` holds every node, or the nodes from ``xoff`` on."""
+    (n, rows, D), b (n, rows), in the order of :data:`BLOCK_KINDS`. ``x`` holds every node, or
+    the nodes from ``xoff`` on. ``kinds`` (a collection of :data:`BLOCK_KINDS`, optional): only
+    the blocks of those kinds (the same arrays as in the full list)."""
     N = len(p.node_t) if hi is None else hi
     if xoff:
         x = _Shifted(x, xoff)
+    want = (lambda kind: True) if kinds is None else (lambda kind: kind in kinds)
     out = []
     i = np.arange(lo, N - 1 if bhi is None else bhi)
-    if len(i):
+    if len(i) and want("between"):
         pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
                                  p.pre.cov[i], p.pre.bias_hat)
         b6, dsf = effective_bias(p, L, x, i)
@@ -1266,24 +1299,41 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
                       L.aux.start, Ai, Aj, bb)
         out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
     nodes = np.arange(lo, N)
+    geo: list = []
+
+    def node_geodetic():
+        """Geodetic latitude, longitude (rad), height (m) and C_ne of the nodes ``[lo, N)``, once."""
+        if not geo:
+            lat, lon, h = frames.lla_from_ecef(x.r[nodes])
+            geo.extend([lat, lon, h, None])
+        return geo
+
+    def node_C_ne():
+        g = node_geodetic()
+        if g[3] is None:
+            g[3] = np.swapaxes(frames.C_en(g[0], g[1]), -1, -2)
+        return g[3]
+
     # prior on the first node (batch) or the marginal from the fixed-lag window
-    if lo == 0 and prior is None and with_prior:
+    if lo == 0 and prior is None and with_prior and want("prior"):
         out.append(prior_block(p, L, x))
-    elif prior is not None and with_prior:
+    elif prior is not None and with_prior and want("prior"):
         out.append(prior(x))
     # height: sea level (the sea-surface state) or minus a depth-gauge depth
     hm = p.heightm
     m = (hm["node"] >= lo) & (hm["node"] < N)
-    if m.any():
+    if m.any() and want("height"):
         k = hm["node"][m]
-        res, J = fmeas.height(x.r[k] - 0.0, hm["z"][m] + x.aux[k][:, L.hs], hm["sigma"][m])
+        lat, lon, h = node_geodetic()[:3]
+        res, J = fmeas.height(x.r[k] - 0.0, hm["z"][m] + x.aux[k][:, L.hs], hm["sigma"][m],
+                              lla=(lat[k - lo], lon[k - lo], h[k - lo]))
         A = _pad(J, L, 0)
         A[:, 0, L.aux.start + L.hs] = -1.0 / hm["sigma"][m]
         out.append(("height", k[:, None], [A], res))
     # fixes (the vertical row only where the fix's altitude is used)
     fx = p.fixes
     m = (fx["node"] >= lo) & (fx["node"] < N) & fix_active if len(fx["node"]) else np.zeros(0, bool)
-    if m.any():
+    if m.any() and want("fix"):
         k = fx["node"][m]
         res, J = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
                                     np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
@@ -1291,17 +1341,17 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
         w = np.sqrt(fix_w[m])[:, None] * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
         out.append(("fix", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
     hd = p.headm
-    if hd is not None:
+    if hd is not None and want("heading"):
         m = (hd["node"] >= lo) & (hd["node"] < N)
         if m.any():
             k = hd["node"][m]
             C_use, _, M, _ = aid_attitude(p, x, hd, m)
-            res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
+            res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m], C_ne=node_C_ne()[k - lo])
             J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2)
             w = np.sqrt(head_w[m])[:, None]
             out.append(("heading", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
     lg = p.logm
-    if lg is not None:
+    if lg is not None and want("log"):
         m = (lg["node"] >= lo) & (lg["node"] < N)
         if m.any():
             k = lg["node"][m]
@@ -1313,15 +1363,15 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
             A = _pad(J * w[:, :, None], L, 0)
             A[:, :, L.aux.start:L.aux.start + 4] = Ja * w[:, :, None]
             out.append(("log", k[:, None], [A], res * w))
-    if p.use_aux:
-        lat, lon, _ = frames.lla_from_ecef(x.r[nodes])
+    if p.use_aux and want("current_level"):
+        lat, lon = node_geodetic()[:2]
         up = frames.up_ecef(lat, lon)
         res = (np.sum(up * x.aux[nodes][:, 0:3], axis=1) / 1e-3)[:, None]
         A = np.zeros((len(nodes), 1, L.D))
         A[:, 0, L.aux.start:L.aux.start + 3] = up / 1e-3
         out.append(("current_level", nodes[:, None], [A], res))
     z = p.zupt_nodes[(p.zupt_nodes >= lo) & (p.zupt_nodes < N)]
-    if len(z):
+    if len(z) and want("zupt"):
         res, J = fmeas.zero_velocity(x.v[z], p.cfg.zupt_sigma_mps)
         out.append(("zupt", z[:, None], [_pad(J, L, 0)], res))
     return out
@@ -1424,6 +1474,7 @@ class RawImuProblem:
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
         self.seams: dict[int, State] = {}
         self._unweighted = None  # (x, fix_active, blocks) of the last whole-voyage call
+        self._residuals = None  # (x, fix_active, [(kind, keys, b)]) of those blocks, after forget()
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
@@ -1437,10 +1488,17 @@ class RawImuProblem:
         if lo != 0 or hi != self.n_nodes or prior is not None:
             return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
         c = self._unweighted
-        if c is None or c[0] is not x or not np.array_equal(c[1], self.fix_active):
+        p = self.p
+        ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
+        if c is not None and c[0] is x and not np.array_equal(c[1], self.fix_active):
+            # the same state, other fixes active (the robust stage after the least-squares one):
+            # only the fixes' block changes
+            fresh = residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior, kinds=("fix",))
+            kept = [blk for blk in c[2] if blk[0] != "fix"]
+            c = (x, self.fix_active.copy(), sorted(kept + fresh, key=lambda blk: BLOCK_KINDS.index(blk[0])))
+            self._unweighted = c
+        elif c is None or c[0] is not x:
             self._unweighted = c = None  # memory: the old blocks go before the new ones are built
-            p = self.p
-            ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
             c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior))
             self._unweighted = c
         sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
@@ -1454,8 +1512,11 @@ class RawImuProblem:
         return out
 
     def forget(self) -> None:
-        """Drop the blocks kept by :meth:`blocks` (memory)."""
+        """Drop the blocks kept by :meth:`blocks` (memory), all but their residuals: at the same
+        state, :meth:`fit_status` needs no more."""
+        c = self._unweighted
         self._unweighted = None
+        self._residuals = None if c is None else (c[0], c[1], [(kind, keys, b) for kind, keys, _, b in c[2]])
 
     def retract(self, x: State, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> State:
         """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``) applied."""
@@ -1487,7 +1548,13 @@ class RawImuProblem:
         w = {"fix": 1.0 - rejected.get("fix", np.zeros(nf, bool)),
              "heading": 1.0 - rejected.get("heading", np.zeros(len(p.headm["node"]) if p.headm else 0, bool)),
              "log": 1.0 - rejected.get("log", np.zeros(len(p.logm["node"]) if p.logm else 0, bool))}
-        blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
+        kept = self._residuals
+        if kept is not None and kept[0] is x and kept[1].all() and not self.seams:
+            # the unweighted residuals at this state are known (every fix was active): a rejected
+            # measurement's weight is zero, the others' one, so its rows are scaled by 0 or 1
+            blocks = [(kind, keys, [], b * w[kind][:, None] if kind in w else b) for kind, keys, b in kept[2]]
+        else:
+            blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
         if self.seams:
             blocks = self._seams_at_window_solutions(blocks)
         counts = {}

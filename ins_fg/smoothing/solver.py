@@ -658,12 +658,17 @@ def _chain_rows(blocks: list, lo: int):
         yield (np.asarray(keys, np.int64) - lo, A1, A2, two, np.ascontiguousarray(b, float), _row_groups(A1, A2, two))
 
 
-def chain_system(blocks: list, space: Space, lo: int, n: int):
+def chain_system(blocks: list, space: Space, lo: int, n: int, work: dict | None = None):
     """The normal equations of the blocks of window ``[lo, lo + n)`` as a block-tridiagonal
     system in scaled coordinates, ``(Hd (n, D, D), Ho (n - 1, D, D), v (n, D))`` with
     ``H = A^T A`` and ``v = A^T b``; None when the blocks are not a plain chain (a static
     variable, a factor on two nodes that are not neighbours, no between block): those go
-    through GTSAM's QR (:func:`graph`)."""
+    through GTSAM's QR (:func:`graph`).
+
+    ``work`` (a dict, optional) carries arrays from one call to the next: an earlier system's
+    arrays of the same shape are zeroed and filled again (fresh pages of a voyage's ``Hd`` and
+    ``Ho`` cost more than their arithmetic), and ``work["rows"]`` keeps these blocks' rows as
+    :func:`solve_chain` takes them (pop it once solved: it holds the blocks)."""
     if space.P or n < 2 or not any(kind == "between" for kind, _, _, _ in blocks):
         return None
     for _, keys, _, _ in blocks:
@@ -672,12 +677,23 @@ def chain_system(blocks: list, space: Space, lo: int, n: int):
                        (k.shape[1] == 2 and np.any(k[:, 1] != k[:, 0] + 1))):
             return None
     D = space.D
-    Hd = np.zeros((n, D, D))
-    Ho = np.zeros((n - 1, D, D))
-    v = np.zeros((n, D))
+    old = work.get("system") if work is not None else None
+    if old is not None and old[0].shape == (n, D, D):
+        Hd, Ho, v = old
+        Hd.fill(0.0)
+        Ho.fill(0.0)
+        v.fill(0.0)
+    else:
+        Hd = np.zeros((n, D, D))
+        Ho = np.zeros((n - 1, D, D))
+        v = np.zeros((n, D))
     scale = np.asarray(space.scale, float)
-    for k, A1, A2, two, b, grp in _chain_rows(blocks, lo):
+    rows = list(_chain_rows(blocks, lo))
+    for k, A1, A2, two, b, grp in rows:
         _accumulate(Hd, Ho, v, k, A1, A2, two, b, scale, *grp)
+    if work is not None:
+        work["system"] = (Hd, Ho, v)
+        work["rows"] = (blocks, lo, rows)
     return Hd, Ho, v
 
 
@@ -691,7 +707,8 @@ def factor_chain(system) -> tuple[NDArray, NDArray] | None:
     return Hd, Ho
 
 
-def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict | None = None) -> NDArray | None:
+def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict | None = None,
+                work: dict | None = None) -> NDArray | None:
     """The Gauss-Newton step of every node (natural units) from :func:`factor_chain`, with
     iterative refinement (the residual ``A^T (A x) + v`` from the rows of ``blocks``, window from
     node ``lo``) until a correction ``c`` is worth at most :data:`CHOLESKY_ERROR_TOL` of the cost,
@@ -705,11 +722,13 @@ def solve_chain(system, factors, space: Space, blocks: list, lo: int, info: dict
     one's, ``|A c|^2 / 2``) and, for a step returned, ``promise``, the
     decrease of the cost the linear model promises for the step, ``-(x . v) - x . H x / 2``
     (scaled coordinates; :func:`model_decrease` of the step, from the products the refinement
-    formed, without a pass over the blocks)."""
+    formed, without a pass over the blocks). ``work``: :func:`chain_system`'s, whose rows of
+    the same ``blocks`` are taken instead of preparing them again."""
     v = system[2]
     L, MT = factors
     scale = np.asarray(space.scale, float)
-    rows = list(_chain_rows(blocks, lo))
+    kept = work.get("rows") if work is not None else None
+    rows = kept[2] if kept is not None and kept[0] is blocks and kept[1] == lo else list(_chain_rows(blocks, lo))
     x = _solve_factored(L, MT, v)
     Hx = np.zeros_like(x)
     for k, A1, A2, two, _b, grp in rows:
@@ -752,11 +771,21 @@ def factored_marginals(factors, space: Space) -> Marginals:
     overwritten."""
     L, MT = factors
     n, D, _ = L.shape
-    R = np.swapaxes(L, -1, -2).copy()
-    S = np.zeros((n, D, D))
-    S[:n - 1] = MT
-    del L, MT, factors
-    return chain_marginals(ChainConditionals(R, S, np.zeros((n, D)), space))
+    _transpose_blocks(L)  # in place: R_k = L_k^T (no copy of the voyage's blocks)
+    del factors
+    return chain_marginals(ChainConditionals(L, MT, np.zeros((n, D)), space))
+
+
+@numba.njit(cache=True)
+def _transpose_blocks(A):
+    """Each square block ``A[k]`` transposed in place."""
+    n, D, _ = A.shape
+    for k in range(n):
+        for i in range(D):
+            for j in range(i):
+                t = A[k, i, j]
+                A[k, i, j] = A[k, j, i]
+                A[k, j, i] = t
 
 
 def marginals(problem: Problem, x: Any, lo: int = 0, hi: int | None = None, prior: Any = None,
@@ -823,6 +852,7 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
     dmax = np.inf
     stats["converged"] = False
     B_next = None
+    work: dict = {}  # the chain's normal-equation arrays, reused from one iteration to the next
     for _ in range(max_iterations):
         if robust:
             problem.update_weights(x, lo, hi)
@@ -834,11 +864,12 @@ def gauss_newton(problem: Problem, x: Any, *, lo: int = 0, hi: int | None = None
         t1 = time.perf_counter()
         # a plain chain: its normal equations in scaled coordinates, by block Cholesky; else
         # (a static variable, or not positive definite to rounding) GTSAM's QR
-        system = chain_system(B, sp, lo, n)
+        system = chain_system(B, sp, lo, n, work)
         factors = factor_chain(system) if system is not None else None
         t2 = time.perf_counter()
         info: dict = {}
-        d = solve_chain(system, factors, sp, B, lo, info) if factors is not None else None
+        d = solve_chain(system, factors, sp, B, lo, info, work) if factors is not None else None
+        work.pop("rows", None)  # it holds the blocks
         stats["refinements"] += info.get("refinements", 0)
         ds = None
         if d is None:
@@ -1266,7 +1297,7 @@ def chain_step(cond: ChainConditionals) -> tuple[NDArray, NDArray | None]:
 def _chain_covariance_recursion(R, S):
     """In place: ``R[k]`` (upper triangular) becomes the covariance ``P_k = R^-1 R^-T + G P_{k+1}
     G^T`` of node ``k``, ``G = -R_k^-1 S_k``, from the last node back; ``S[k]`` is overwritten
-    (by ``R_k^-1 S_k``). Triangular solves, no explicit inverse of a general matrix; the loops
+    (by ``R_k^-1 S_k``; ``S`` holds ``n`` blocks or ``n - 1``, the last node's being unused). Triangular solves, no explicit inverse of a general matrix; the loops
     run along rows (contiguous)."""
     n, D, _ = R.shape
     Ri = np.empty((D, D))
@@ -1275,7 +1306,7 @@ def _chain_covariance_recursion(R, S):
     for k in range(n - 1, -1, -1):
         U = R[k]
         last = k == n - 1
-        G = S[k]
+        G = S[k] if k < len(S) else U  # the last node's is not used: S may hold n - 1 blocks
         # Ri = U^-1 and G = U^-1 S_k, row by row from the bottom
         for i in range(D - 1, -1, -1):
             for j in range(D):
