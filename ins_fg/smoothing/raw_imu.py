@@ -18,6 +18,7 @@ fixed-lag smoother and builds the :class:`~.solution.Solution`.
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -1212,12 +1213,19 @@ def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, in
     """The between block's rows, in one pass: the whitened IMU rows ``W [J_i | J_b H_b | J_b dsf]``,
     ``W J_j`` and ``W res`` (rows 0-8), the bias transitions (diagonals ``dz_i``, ``dz_j``,
     residual ``r_z``: rows and columns ``9 ..``) and the auxiliary random walks (``-+inv_sq``,
-    residual ``r_aux``, columns from ``aux0``), into the zeroed ``Ai``, ``Aj``, ``bb``."""
+    residual ``r_aux``, columns from ``aux0``), into ``Ai``, ``Aj``, ``bb``: every entry is
+    written (the structural zeros too), so they may come uninitialised or from an earlier call."""
     n = W.shape[0]
     nz = H_b.shape[1]
     na = inv_sq.shape[1]
+    D = Ai.shape[2]
     wjb = np.empty(6)
     for q in range(n):
+        for r in range(Ai.shape[1]):
+            for c in range(D):
+                Ai[q, r, c] = 0.0
+                Aj[q, r, c] = 0.0
+            bb[q, r] = 0.0
         for r in range(9):
             for c in range(9):
                 si = 0.0
@@ -1264,13 +1272,16 @@ BLOCK_KINDS = ("between", "prior", "height", "fix", "heading", "log", "current_l
 
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
                     fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
-                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True, kinds=None):
+                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True, kinds=None,
+                    between_out: tuple | None = None):
     """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
     factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
     ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
     (n, rows, D), b (n, rows), in the order of :data:`BLOCK_KINDS`. ``x`` holds every node, or
     the nodes from ``xoff`` on. ``kinds`` (a collection of :data:`BLOCK_KINDS`, optional): only
-    the blocks of those kinds (the same arrays as in the full list)."""
+    the blocks of those kinds (the same arrays as in the full list). ``between_out``: arrays
+    ``(A_i, A_j, b)`` no longer used, which the between block is written into when their shapes
+    fit (else it gets new ones)."""
     N = len(p.node_t) if hi is None else hi
     if xoff:
         x = _Shifted(x, xoff)
@@ -1283,9 +1294,10 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
         b6, dsf = effective_bias(p, L, x, i)
         res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
         n = len(i)
-        Ai = np.zeros((n, L.D, L.D))
-        Aj = np.zeros((n, L.D, L.D))
-        bb = np.zeros((n, L.D))
+        if between_out is not None and between_out[0].shape == (n, L.D, L.D):
+            Ai, Aj, bb = between_out  # overwritten (fresh pages of a voyage's rows cost more than their arithmetic)
+        else:
+            Ai, Aj, bb = np.empty((n, L.D, L.D)), np.empty((n, L.D, L.D)), np.empty((n, L.D))
         dt = pre.dt_s
         za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
         za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
@@ -1498,8 +1510,11 @@ class RawImuProblem:
             c = (x, self.fix_active.copy(), sorted(kept + fresh, key=lambda blk: BLOCK_KINDS.index(blk[0])))
             self._unweighted = c
         elif c is None or c[0] is not x:
+            spare = self._spare_between()
             self._unweighted = c = None  # memory: the old blocks go before the new ones are built
-            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior))
+            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior,
+                                                            between_out=spare))
+            del spare
             self._unweighted = c
         sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
               "log": np.sqrt(w.log)}
@@ -1510,6 +1525,27 @@ class RawImuProblem:
                 As, b = [A * f[:, None, None] for A in As], b * f[:, None]
             out.append((kind, keys, As, b))
         return out
+
+    def _spare_between(self) -> tuple | None:
+        """The kept blocks' between arrays ``(A_i, A_j, b)`` if nothing but the kept blocks holds
+        them (the caller let go of every list :meth:`blocks` returned at that state), for the
+        next state's between block to be written into; else None (they stay as they are)."""
+        c = self._unweighted
+        if c is None:
+            return None
+        blk = [t for t in c[2] if t[0] == "between"]
+        if len(blk) != 1:
+            return None
+        As, b = blk[0][2], blk[0][3]
+        del blk
+        # held by the kept tuple only (plus this frame's name and the call's argument); each
+        # array by its list (or the tuple) only: no other list of these blocks is alive
+        if sys.getrefcount(As) != 3 or len(As) != 2 or sys.getrefcount(b) != 3:
+            return None
+        Ai, Aj = As
+        if sys.getrefcount(Ai) != 3 or sys.getrefcount(Aj) != 3:
+            return None
+        return Ai, Aj, b
 
     def forget(self) -> None:
         """Drop the blocks kept by :meth:`blocks` (memory), all but their residuals: at the same
