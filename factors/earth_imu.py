@@ -593,3 +593,264 @@ def imu_residuals(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, 
     J_j[:, 6:9, 6:9] = CiT @ E
     J_b[:, 6:9, :] = -pre.H_bias[:, 6:9, :]
     return res, J_i, J_j, J_b
+
+
+# ----------------------------------------------------------------------------- the same factor, in one numba pass
+@numba.njit(cache=True, inline="always")
+def _mat3(A, B, out):
+    """``out = A @ B`` (3 x 3)."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+
+
+@numba.njit(cache=True)
+def _log_rotation(M, out):
+    """Rotation vector of a rotation matrix ``M`` into ``out`` (3,): its unit quaternion by the
+    largest of the trace and the diagonal (stable at any angle, also near pi), then twice the
+    half angle along the quaternion's axis, as ``scipy.spatial.transform.Rotation.from_matrix(M)
+    .as_rotvec()`` computes it."""
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    best, dmax = 3, tr
+    for i in range(3):
+        if M[i, i] > dmax:
+            best, dmax = i, M[i, i]
+    q = np.empty(4)  # x, y, z, w
+    if best == 3:
+        q[0] = M[2, 1] - M[1, 2]
+        q[1] = M[0, 2] - M[2, 0]
+        q[2] = M[1, 0] - M[0, 1]
+        q[3] = 1.0 + tr
+    else:
+        i = best
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        q[i] = 1.0 - tr + 2.0 * M[i, i]
+        q[j] = M[j, i] + M[i, j]
+        q[k] = M[k, i] + M[i, k]
+        q[3] = M[k, j] - M[j, k]
+    nq = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for c in range(4):
+        q[c] /= nq
+    if q[3] < 0.0:
+        for c in range(4):
+            q[c] = -q[c]
+    sv = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    angle = 2.0 * np.arctan2(sv, q[3])
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    else:
+        scale = angle / np.sin(angle / 2.0)
+    for c in range(3):
+        out[c] = scale * q[c]
+
+
+@numba.njit(cache=True)
+def _skew_into(v, K):
+    K[0, 0], K[0, 1], K[0, 2] = 0.0, -v[2], v[1]
+    K[1, 0], K[1, 1], K[1, 2] = v[2], 0.0, -v[0]
+    K[2, 0], K[2, 1], K[2, 2] = -v[1], v[0], 0.0
+
+
+@numba.njit(cache=True)
+def _gravitation(r, omega, out):
+    """Gravitation (normal gravity less the centrifugal term) at ECEF ``r`` into ``out``."""
+    gx, gy, gz = frames.gravity_xyz(r[0], r[1], r[2])
+    w2 = omega * omega
+    out[0] = gx - w2 * r[0]
+    out[1] = gy - w2 * r[1]
+    out[2] = gz
+
+
+@numba.njit(cache=True)
+def _gravity_gradient_into(r, gm, out):
+    rn = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    f = -gm / rn**3
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = f * ((1.0 if a == b else 0.0) - 3.0 * (r[a] / rn) * (r[b] / rn))
+
+
+@numba.njit(cache=True)
+def _imu_residual_kernel(tau, dR0, dP0, dV0, H, bias_hat, C_i, r_i, v_i, C_j, r_j, v_j, bias, omega, gm,
+                         res, J_i, J_j, J_b):
+    """:func:`imu_residuals` of every factor, one factor at a time: the same formulas into
+    ``res`` (n, 9), ``J_i``, ``J_j`` (n, 9, 9) and ``J_b`` (n, 9, 6), every entry written."""
+    n = len(tau)
+    corr = np.empty(9)
+    phi = np.empty(3)
+    K = np.empty((3, 3))
+    K2 = np.empty((3, 3))
+    Ex = np.empty((3, 3))
+    dR = np.empty((3, 3))
+    E = np.zeros((3, 3))
+    CiT = np.empty((3, 3))
+    T1 = np.empty((3, 3))
+    T2 = np.empty((3, 3))
+    M = np.empty((3, 3))
+    Jri = np.empty((3, 3))
+    MtdRt = np.empty((3, 3))
+    Gi = np.empty(3)
+    Gj = np.empty(3)
+    EGj = np.empty(3)
+    ui = np.empty(3)
+    uj = np.empty(3)
+    wp = np.empty(3)
+    wv = np.empty(3)
+    rth = np.empty(3)
+    Ggi = np.empty((3, 3))
+    Ggj = np.empty((3, 3))
+    CiTE = np.empty((3, 3))
+    a3 = np.empty(3)
+    for q in range(n):
+        t = tau[q]
+        for a in range(9):
+            for b in range(9):
+                J_i[q, a, b] = 0.0
+                J_j[q, a, b] = 0.0
+            for b in range(6):
+                J_b[q, a, b] = 0.0
+        c, s = np.cos(omega * t), np.sin(omega * t)
+        E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[2, 2] = c, -s, s, c, 1.0
+        # the bias correction of the increments
+        for a in range(9):
+            acc = 0.0
+            for b in range(6):
+                acc += H[q, a, b] * (bias[q, b] - bias_hat[b])
+            corr[a] = acc
+        phi[0], phi[1], phi[2] = corr[0], corr[1], corr[2]
+        th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+        if th2 < 1e-12:
+            ca, cb = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+        else:
+            th = np.sqrt(th2)
+            ca, cb = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+        _skew_into(phi, K)
+        _mat3(K, K, K2)
+        for a in range(3):
+            for b in range(3):
+                Ex[a, b] = (1.0 if a == b else 0.0) + ca * K[a, b] + cb * K2[a, b]
+        _mat3(dR0[q], Ex, dR)
+        # gravitation at both ends, inertial velocities, the integrals
+        _gravitation(r_i[q], omega, Gi)
+        _gravitation(r_j[q], omega, Gj)
+        for a in range(3):
+            EGj[a] = E[a, 0] * Gj[0] + E[a, 1] * Gj[1] + E[a, 2] * Gj[2]
+        ui[0] = v_i[q, 0] - omega * r_i[q, 1]
+        ui[1] = v_i[q, 1] + omega * r_i[q, 0]
+        ui[2] = v_i[q, 2]
+        uj[0] = v_j[q, 0] - omega * r_j[q, 1]
+        uj[1] = v_j[q, 1] + omega * r_j[q, 0]
+        uj[2] = v_j[q, 2]
+        for a in range(3):
+            Erj = E[a, 0] * r_j[q, 0] + E[a, 1] * r_j[q, 1] + E[a, 2] * r_j[q, 2]
+            Euj = E[a, 0] * uj[0] + E[a, 1] * uj[1] + E[a, 2] * uj[2]
+            wp[a] = Erj - r_i[q, a] - ui[a] * t - t * t * (Gi[a] / 3.0 + EGj[a] / 6.0)
+            wv[a] = Euj - ui[a] - 0.5 * t * (Gi[a] + EGj[a])
+        for a in range(3):
+            for b in range(3):
+                CiT[a, b] = C_i[q, b, a]
+        # rotation residual log(dR^T C_i^T E C_j)
+        for a in range(3):
+            for b in range(3):
+                T1[a, b] = dR[0, a] * CiT[0, b] + dR[1, a] * CiT[1, b] + dR[2, a] * CiT[2, b]
+        _mat3(CiT, E, CiTE)
+        _mat3(T1, E, T2)
+        _mat3(T2, C_j[q], M)
+        _log_rotation(M, rth)
+        for a in range(3):
+            res[q, a] = rth[a]
+            res[q, 3 + a] = CiT[a, 0] * wp[0] + CiT[a, 1] * wp[1] + CiT[a, 2] * wp[2] - (dP0[q, a] + corr[3 + a])
+            res[q, 6 + a] = CiT[a, 0] * wv[0] + CiT[a, 1] * wv[1] + CiT[a, 2] * wv[2] - (dV0[q, a] + corr[6 + a])
+        # Jacobians: the inverse right Jacobian at the residual rotation
+        th2 = rth[0] * rth[0] + rth[1] * rth[1] + rth[2] * rth[2]
+        if th2 < 1e-8:
+            cj = 1.0 / 12.0 + th2 / 720.0
+        else:
+            th = np.sqrt(th2)
+            cj = 1.0 / th2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+        _skew_into(rth, K)
+        _mat3(K, K, K2)
+        for a in range(3):
+            for b in range(3):
+                Jri[a, b] = (1.0 if a == b else 0.0) + 0.5 * K[a, b] + cj * K2[a, b]
+        # M^T dR^T
+        for a in range(3):
+            for b in range(3):
+                MtdRt[a, b] = M[0, a] * dR[b, 0] + M[1, a] * dR[b, 1] + M[2, a] * dR[b, 2]
+        for a in range(3):
+            for b in range(3):
+                s1 = 0.0
+                for e in range(3):
+                    s1 += Jri[a, e] * MtdRt[e, b]
+                J_i[q, a, b] = -s1
+                J_j[q, a, b] = Jri[a, b]
+            for b in range(6):
+                s1 = 0.0
+                for e in range(3):
+                    me = Jri[a, 0] * M[e, 0] + Jri[a, 1] * M[e, 1] + Jri[a, 2] * M[e, 2]  # (Jri M^T)[a, e]
+                    s1 += me * H[q, e, b]
+                J_b[q, a, b] = -s1
+        _gravity_gradient_into(r_i[q], gm, Ggi)
+        _gravity_gradient_into(r_j[q], gm, Ggj)
+        # position rows
+        for a in range(3):
+            a3[a] = CiT[a, 0] * wp[0] + CiT[a, 1] * wp[1] + CiT[a, 2] * wp[2]
+        _skew_into(a3, K)
+        for a in range(3):
+            for b in range(3):
+                J_i[q, 3 + a, b] = K[a, b]
+        for a in range(3):
+            for b in range(3):
+                # W = [Omega e_z]x: W[0, 1] = -omega, W[1, 0] = omega
+                w_ab = -omega if (a == 0 and b == 1) else (omega if (a == 1 and b == 0) else 0.0)
+                T1[a, b] = -(1.0 if a == b else 0.0) - t * w_ab - t * t / 3.0 * Ggi[a, b]
+                T2[a, b] = (1.0 if a == b else 0.0) - t * t / 6.0 * Ggj[a, b]
+        _mat3(CiT, T1, K)
+        _mat3(CiTE, T2, K2)
+        for a in range(3):
+            for b in range(3):
+                J_i[q, 3 + a, 3 + b] = K[a, b]
+                J_i[q, 3 + a, 6 + b] = -t * CiT[a, b]
+                J_j[q, 3 + a, 3 + b] = K2[a, b]
+            for b in range(6):
+                J_b[q, 3 + a, b] = -H[q, 3 + a, b]
+        # velocity rows
+        for a in range(3):
+            a3[a] = CiT[a, 0] * wv[0] + CiT[a, 1] * wv[1] + CiT[a, 2] * wv[2]
+        _skew_into(a3, K)
+        for a in range(3):
+            for b in range(3):
+                J_i[q, 6 + a, b] = K[a, b]
+        for a in range(3):
+            for b in range(3):
+                w_ab = -omega if (a == 0 and b == 1) else (omega if (a == 1 and b == 0) else 0.0)
+                T1[a, b] = -w_ab - 0.5 * t * Ggi[a, b]
+                T2[a, b] = w_ab - 0.5 * t * Ggj[a, b]
+        _mat3(CiT, T1, K)
+        _mat3(CiTE, T2, K2)
+        for a in range(3):
+            for b in range(3):
+                J_i[q, 6 + a, 3 + b] = K[a, b]
+                J_i[q, 6 + a, 6 + b] = -CiT[a, b]
+                J_j[q, 6 + a, 3 + b] = K2[a, b]
+                J_j[q, 6 + a, 6 + b] = CiTE[a, b]
+            for b in range(6):
+                J_b[q, 6 + a, b] = -H[q, 6 + a, b]
+
+
+def imu_residuals_kernel(pre: Preintegrated, C_i: NDArray, r_i: NDArray, v_i: NDArray, C_j: NDArray, r_j: NDArray,
+                         v_j: NDArray, bias_i: NDArray):
+    """:func:`imu_residuals` with its Jacobians, in one numba pass over the factors (no stacked
+    temporaries; equal to rounding, ``tests/test_smoother_factors.py``). The inputs may be views
+    (slices of the voyage's arrays). Returns ``res, J_i, J_j, J_b`` as :func:`imu_residuals`."""
+    n = len(pre.dt_s)
+    res = np.empty((n, 9))
+    J_i = np.empty((n, 9, 9))
+    J_j = np.empty((n, 9, 9))
+    J_b = np.empty((n, 9, 6))
+    _imu_residual_kernel(np.asarray(pre.dt_s, float), pre.dR, pre.dP_m, pre.dV_mps, pre.H_bias,
+                         np.asarray(pre.bias_hat, float), C_i, r_i, v_i, C_j, r_j, v_j, np.asarray(bias_i, float),
+                         float(OMEGA_IE_RADPS), float(GM_M3PS2), res, J_i, J_j, J_b)
+    return res, J_i, J_j, J_b

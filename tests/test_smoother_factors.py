@@ -122,6 +122,27 @@ def test_imu_factor_jacobians_match_finite_differences(rolling_ship):
     np.testing.assert_allclose(Jb, num_b, atol=1e-6 * np.abs(num_b).max() + 1e-9)
 
 
+def test_imu_factor_kernel_equals_the_vectorised_factor(rolling_ship):
+    """The numba pass the smoother uses (imu_residuals_kernel) gives the vectorised factor's
+    residuals and Jacobians to rounding: at the truth, off it, and with the end attitude turned by
+    up to nearly pi (the rotation residual's logarithm on every branch)."""
+    log, traj = rolling_ship
+    pre, tn = _preintegrate(log)
+    st = traj.evaluate(tn)
+    n = len(pre)
+    rng = np.random.default_rng(11)
+    Ci, ri, vi = st.C_eb[:-1], st.r_e_m[:-1] + rng.normal(0, 30, (n, 3)), st.v_e_mps[:-1]
+    b = np.c_[rng.normal(0, 1e-4, (n, 3)), rng.normal(0, 1e-7, (n, 3))]
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1)[:, None]
+    angle = np.linspace(0.0, np.pi - 1e-6, n)
+    for Cj in (st.C_eb[1:], st.C_eb[1:] @ exp_so3(axis * angle[:, None])):
+        args = (pre, Ci, ri, vi, Cj, st.r_e_m[1:], st.v_e_mps[1:] + rng.normal(0, 0.1, (n, 3)), b)
+        ref, new = F.imu_residuals(*args), F.imu_residuals_kernel(*args)
+        for r, q in zip(ref, new):
+            np.testing.assert_allclose(q, r, rtol=0, atol=1e-11 * max(np.abs(r).max(), 1.0))
+
+
 def test_measurement_jacobians_match_finite_differences():
     rng = np.random.default_rng(2)
     n = 4

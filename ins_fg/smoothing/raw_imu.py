@@ -176,8 +176,20 @@ class Prepared:
         (m/s and rad; what :func:`release_record` keeps)."""
         if self.record_totals is not None:
             return self.record_totals
-        return {"n": len(self.imu_t_ns), "dv_mps": np.asarray(self.dv_mps.sum(axis=0), float),
-                "dtheta_rad": np.asarray(self.dth_rad.sum(axis=0), float)}
+        return {"n": len(self.imu_t_ns), "dv_mps": _column_sums(self.dv_mps), "dtheta_rad": _column_sums(self.dth_rad)}
+
+
+def _column_sums(a) -> NDArray:
+    """Column sums (3,) of a record's increments; of the log's counts (:class:`QuantizedArray`)
+    as the exact integer sums times the quantum, with the rows scaled after a gap corrected (no
+    float copy of the record)."""
+    if not isinstance(a, QuantizedArray):
+        return np.asarray(a.sum(axis=0), float)
+    out = np.sum(a.counts, axis=0, dtype=np.int64) * a.q
+    if a.row_index is not None and len(a.row_index):
+        rows = a.counts[a.row_index].astype(float) * a.q
+        out = out + np.sum(rows * (a.row_factor[:, None] - 1.0), axis=0)
+    return np.asarray(out, float)
 
 
 def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
@@ -1124,6 +1136,15 @@ class _ShiftedArray:
         return self.a[np.asarray(idx) - self.off]
 
 
+def _node_rows(x, a: int, b: int) -> "State":
+    """Nodes ``a .. b - 1`` of a :class:`State` or a :class:`_Shifted` one, as views."""
+    if isinstance(x, _Shifted):
+        o = x.C.off
+        return State(x.C.a[a - o:b - o], x.r.a[a - o:b - o], x.v.a[a - o:b - o], x.z.a[a - o:b - o],
+                     x.aux.a[a - o:b - o])
+    return x.sub(a, b)
+
+
 class _Shifted:
     """A view of a state that holds nodes ``off, off + 1, ...`` indexed by global node number."""
 
@@ -1289,25 +1310,27 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
     out = []
     i = np.arange(lo, N - 1 if bhi is None else bhi)
     if len(i) and want("between"):
-        pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
-                                 p.pre.cov[i], p.pre.bias_hat)
+        a, b = int(i[0]), int(i[-1]) + 1  # i is a range: views of the factors' and the nodes' arrays
+        pre = fimu.Preintegrated(p.pre.dt_s[a:b], p.pre.dR[a:b], p.pre.dP_m[a:b], p.pre.dV_mps[a:b],
+                                 p.pre.H_bias[a:b], p.pre.cov[a:b], p.pre.bias_hat)
         b6, dsf = effective_bias(p, L, x, i)
-        res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
+        xi, xj = _node_rows(x, a, b), _node_rows(x, a + 1, b + 1)
+        res, Ji, Jj, Jb = fimu.imu_residuals_kernel(pre, xi.C, xi.r, xi.v, xj.C, xj.r, xj.v, b6)
         n = len(i)
         if between_out is not None and between_out[0].shape == (n, L.D, L.D):
             Ai, Aj, bb = between_out  # overwritten (fresh pages of a voyage's rows cost more than their arithmetic)
         else:
             Ai, Aj, bb = np.empty((n, L.D, L.D)), np.empty((n, L.D, L.D)), np.empty((n, L.D))
         dt = pre.dt_s
-        za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
-        za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
+        za_i, zg_i = xi.z[:, :L.ma], xi.z[:, L.ma:]
+        za_j, zg_j = xj.z[:, :L.ma], xj.z[:, L.ma:]
         ra, dia, dja = fbias.bias_residuals(p.acc_proc, za_i, za_j, dt)
         rg, dig, djg = fbias.bias_residuals(p.gyr_proc, zg_i, zg_j, dt)
         # the auxiliary states: random walks
         sq = L.aux_rw_rts[None, :] * np.sqrt(dt)[:, None]
-        _fill_between(p.pre_whiten[i], Ji, Jj, Jb, res, L.H_b, dsf if dsf is not None else np.zeros((1, 6, 6)),
+        _fill_between(p.pre_whiten[a:b], Ji, Jj, Jb, res, L.H_b, dsf if dsf is not None else np.zeros((1, 6, 6)),
                       dsf is not None, L.sf.start if L.sf is not None else 0, np.hstack([dia, dig]),
-                      np.hstack([dja, djg]), np.hstack([ra, rg]), 1.0 / sq, (x.aux[i + 1] - x.aux[i]) / sq,
+                      np.hstack([dja, djg]), np.hstack([ra, rg]), 1.0 / sq, (xj.aux - xi.aux) / sq,
                       L.aux.start, Ai, Aj, bb)
         out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
     nodes = np.arange(lo, N)
