@@ -450,6 +450,53 @@ def _accumulate(Hd, Ho, v, keys, A1, A2, two, b, scale, c1, n1, c2, n2, g):
             nt = t1 - t0
             m1 = n1[t0]
             m2 = n2[t0] if two else 0
+            if nt == 1 and m1 == 1 and m2 <= 1:
+                # one row on one column of each node (a random walk): its products directly
+                i1 = c1[t0, 0]
+                a1 = A1[q, t0, i1] * scale[i1]
+                bt = b[q, t0]
+                if a1 != 0.0:
+                    v[k1, i1] += a1 * bt
+                    Hd[k1, i1, i1] += a1 * a1
+                if m2:
+                    i2 = c2[t0, 0]
+                    a2 = A2[q, t0, i2] * scale[i2]
+                    if a1 != 0.0:
+                        Ho[k1, i1, i2] += a1 * a2
+                    if a2 != 0.0:
+                        v[k2, i2] += a2 * bt
+                        Hd[k2, i2, i2] += a2 * a2
+                continue
+            if nt == 1:
+                # a group of one row (a random walk, most measurements): its products added
+                # directly, without staging them in H11, H12, H22 (the same sums)
+                bt = b[q, t0]
+                _gather(A1, q, t0, t1, c1[t0], m1, scale, G1)
+                if m2:
+                    _gather(A2, q, t0, t1, c2[t0], m2, scale, G2)
+                for x in range(m1):
+                    ax = G1[0, x]
+                    if ax != 0.0:
+                        ix = c1[t0, x]
+                        v[k1, ix] += ax * bt
+                        for y in range(x):
+                            h = ax * G1[0, y]
+                            Hd[k1, ix, c1[t0, y]] += h
+                            Hd[k1, c1[t0, y], ix] += h
+                        Hd[k1, ix, ix] += ax * ax
+                        for y in range(m2):
+                            Ho[k1, ix, c2[t0, y]] += ax * G2[0, y]
+                for x in range(m2):
+                    ax = G2[0, x]
+                    if ax != 0.0:
+                        ix = c2[t0, x]
+                        v[k2, ix] += ax * bt
+                        for y in range(x):
+                            h = ax * G2[0, y]
+                            Hd[k2, ix, c2[t0, y]] += h
+                            Hd[k2, c2[t0, y], ix] += h
+                        Hd[k2, ix, ix] += ax * ax
+                continue
             _gather(A1, q, t0, t1, c1[t0], m1, scale, G1)
             if m2:
                 _gather(A2, q, t0, t1, c2[t0], m2, scale, G2)
