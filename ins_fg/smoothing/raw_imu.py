@@ -328,16 +328,114 @@ def aid_attitude(p: Prepared, x, aid: dict, m: NDArray):
     velocity change to the measurement is ``C_node u + w`` (specific force resolved at the node,
     plus gravity and Coriolis), so a tilt of the node turns it."""
     i = np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m)  # gather once, not mask each array
+    i, M, iM = _aid_offsets(aid, i)
+    C_all, v_all, _, off = _node_arrays(x)
+    C_use, v_use, dv_dth = _aid_products(C_all, v_all, off, aid["node"], i, M, iM, aid["u"], aid["w"])
+    return C_use, v_use, M, dv_dth
+
+
+def _aid_offsets(aid: dict, i: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """For the aids ``i`` (indices): ``(i, M, iM)``, the attitude offset of aid ``i[q]`` being
+    ``M[iM[q]]`` (the log's ``dC``, with a rotating IMU's table turn; no copy for every aid)."""
     i = np.ascontiguousarray(i, np.int64)
     full = len(i) == len(aid["node"]) and (len(i) == 0 or (i[0] == 0 and i[-1] == len(i) - 1))  # every aid, in order
     if aid["C_sb"] is not None:
-        M, iM = aid["dC"][i] @ aid["C_sb"][i], np.arange(len(i))
-    else:
-        M, iM = (aid["dC"], i) if full else (aid["dC"][i], np.arange(len(i)))
-    C_all, off = (x.C.a, x.C.off) if isinstance(x.C, _ShiftedArray) else (x.C, 0)
-    v_all = x.v.a if isinstance(x.v, _ShiftedArray) else x.v
-    C_use, v_use, dv_dth = _aid_products(C_all, v_all, off, aid["node"], i, M, iM, aid["u"], aid["w"])
-    return C_use, v_use, M, dv_dth
+        return i, aid["dC"][i] @ aid["C_sb"][i], np.arange(len(i))
+    return (i, aid["dC"], i) if full else (i, aid["dC"][i], np.arange(len(i)))
+
+
+def _node_arrays(x) -> tuple[NDArray, NDArray, NDArray, int]:
+    """``(C, v, aux, off)``: the node arrays of a :class:`State` (``off = 0``) or of a
+    :class:`_Shifted` one (row ``k - off`` holds node ``k``)."""
+    if isinstance(x.C, _ShiftedArray):
+        return x.C.a, x.v.a, x.aux.a, x.C.off
+    return x.C, x.v, x.aux, 0
+
+
+@numba.njit(cache=True)
+def _heading_block(C, off, node, i, M, iM, C_ne, lo, z, sigma, sw, A, res):
+    """The heading block's rows (as :func:`factors.measurements.heading` and the attitude offset
+    of :func:`aid_attitude` give them), weighted by ``sw``, into ``A`` (n, 1, D) (every entry)
+    and ``res`` (n, 1): ``C_ne`` of the nodes from ``lo`` on, the node arrays from ``off``."""
+    n = len(i)
+    Cu = np.empty((3, 3))
+    c = np.empty((3, 3))
+    for q in range(n):
+        a = i[q]
+        k = node[a]
+        mq = iM[q]
+        for r in range(3):
+            for e in range(3):
+                Cu[r, e] = C[k - off, r, 0] * M[mq, 0, e] + C[k - off, r, 1] * M[mq, 1, e] + C[k - off, r, 2] * M[mq, 2, e]
+        for r in range(2):
+            for e in range(3):
+                c[r, e] = C_ne[k - lo, r, 0] * Cu[0, e] + C_ne[k - lo, r, 1] * Cu[1, e] + C_ne[k - lo, r, 2] * Cu[2, e]
+        psi = np.arctan2(c[1, 0], c[0, 0])
+        s = sigma[a]
+        w = sw[a]
+        res[q, 0] = ((((psi - z[a] + np.pi) % (2 * np.pi)) - np.pi) / s) * w
+        den = c[0, 0] ** 2 + c[1, 0] ** 2
+        j1 = (-c[0, 0] * c[1, 2] + c[1, 0] * c[0, 2]) / den / s
+        j2 = (c[0, 0] * c[1, 1] - c[1, 0] * c[0, 1]) / den / s
+        for col in range(A.shape[2]):
+            A[q, 0, col] = 0.0
+        for col in range(3):  # the hull Jacobian times M^T (its first entry is zero)
+            A[q, 0, col] = (0.0 * M[mq, col, 0] + j1 * M[mq, col, 1] + j2 * M[mq, col, 2]) * w
+
+
+@numba.njit(cache=True)
+def _log_block(C, v, aux, off, node, i, M, iM, u, wv, z, sigma, axes, through, sw, aux0, A, res):
+    """The log block's rows (as :func:`factors.measurements.log_speed` with the velocity and
+    attitude offsets of :func:`aid_attitude` give them), weighted by ``sw``, into ``A`` (n, 1, D)
+    (every entry) and ``res`` (n, 1); the log's current and scale factor at ``aux[:, 0:4]``,
+    columns ``aux0 ..`` of ``A``."""
+    n = len(i)
+    Cu = np.empty((3, 3))
+    dv = np.empty((3, 3))
+    vu = np.empty(3)
+    rel = np.empty(3)
+    vb = np.empty(3)
+    jt = np.empty(3)
+    jv = np.empty(3)
+    for q in range(n):
+        a = i[q]
+        kk = node[a] - off
+        mq = iM[q]
+        u0, u1, u2 = u[a, 0], u[a, 1], u[a, 2]
+        for r in range(3):
+            c0, c1, c2 = C[kk, r, 0], C[kk, r, 1], C[kk, r, 2]
+            for e in range(3):
+                Cu[r, e] = c0 * M[mq, 0, e] + c1 * M[mq, 1, e] + c2 * M[mq, 2, e]
+            vu[r] = v[kk, r] + (c0 * u0 + c1 * u1 + c2 * u2) + wv[a, r]
+            dv[r, 0] = -(c1 * u2 - c2 * u1)
+            dv[r, 1] = -(c2 * u0 - c0 * u2)
+            dv[r, 2] = -(c0 * u1 - c1 * u0)
+        for r in range(3):
+            rel[r] = vu[r] - aux[kk, r] if through else vu[r]
+        for r in range(3):
+            vb[r] = Cu[0, r] * rel[0] + Cu[1, r] * rel[1] + Cu[2, r] * rel[2]
+        ax = axes[a]
+        f = 1.0 + aux[kk, 3]
+        s = sigma[a]
+        w = sw[a]
+        res[q, 0] = ((f * vb[ax] - z[a]) / s) * w
+        if ax == 0:  # the skew matrix's row on the log's axis
+            jt[0], jt[1], jt[2] = 0.0, -vb[2], vb[1]
+        elif ax == 1:
+            jt[0], jt[1], jt[2] = vb[2], 0.0, -vb[0]
+        else:
+            jt[0], jt[1], jt[2] = -vb[1], vb[0], 0.0
+        for e in range(3):
+            jt[e] = f * jt[e] / s
+            jv[e] = f * Cu[e, ax] / s
+        for col in range(A.shape[2]):
+            A[q, 0, col] = 0.0
+        for col in range(3):
+            A[q, 0, col] = ((jt[0] * M[mq, col, 0] + jt[1] * M[mq, col, 1] + jt[2] * M[mq, col, 2])
+                            + (jv[0] * dv[0, col] + jv[1] * dv[1, col] + jv[2] * dv[2, col])) * w
+            A[q, 0, 6 + col] = jv[col] * w
+            A[q, 0, aux0 + col] = (-f * Cu[col, ax] / s if through else 0.0) * w
+        A[q, 0, aux0 + 3] = vb[ax] / s * w
 
 
 @numba.njit(cache=True)
@@ -1380,24 +1478,24 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
         m = (hd["node"] >= lo) & (hd["node"] < N)
         if m.any():
             k = hd["node"][m]
-            C_use, _, M, _ = aid_attitude(p, x, hd, m)
-            res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m], C_ne=node_C_ne()[k - lo])
-            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2)
-            w = np.sqrt(head_w[m])[:, None]
-            out.append(("heading", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
+            ia, M, iM = _aid_offsets(hd, np.flatnonzero(m))
+            C_all, _, _, off = _node_arrays(x)
+            A, res = np.empty((len(ia), 1, L.D)), np.empty((len(ia), 1))
+            _heading_block(C_all, off, hd["node"], ia, M, iM, node_C_ne(), lo, hd["z"], hd["sigma"],
+                           np.sqrt(head_w), A, res)
+            out.append(("heading", k[:, None], [A], res))
     lg = p.logm
     if lg is not None and want("log"):
         m = (lg["node"] >= lo) & (lg["node"] < N)
         if m.any():
             k = lg["node"][m]
-            C_use, v_use, M, dv_dth = aid_attitude(p, x, lg, m)
-            res, J, Ja = fmeas.log_speed(C_use, v_use, x.aux[k][:, L.log_cols], lg["z"][m], lg["sigma"][m],
-                                         lg["axis"][m], lg["through_water"])
-            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2) + J[:, :, 6:9] @ dv_dth
-            w = np.sqrt(log_w[m])[:, None]
-            A = _pad(J * w[:, :, None], L, 0)
-            A[:, :, L.aux.start:L.aux.start + 4] = Ja * w[:, :, None]
-            out.append(("log", k[:, None], [A], res * w))
+            ia, M, iM = _aid_offsets(lg, np.flatnonzero(m))
+            C_all, v_all, aux_all, off = _node_arrays(x)
+            A, res = np.empty((len(ia), 1, L.D)), np.empty((len(ia), 1))
+            _log_block(C_all, v_all, aux_all[:, L.log_cols], off, lg["node"], ia, M, iM, lg["u"], lg["w"], lg["z"],
+                       lg["sigma"], np.ascontiguousarray(lg["axis"], np.int64), bool(lg["through_water"]),
+                       np.sqrt(log_w), L.aux.start, A, res)
+            out.append(("log", k[:, None], [A], res))
     if p.use_aux and want("current_level"):
         lat, lon = node_geodetic()[:2]
         up = frames.up_ecef(lat, lon)
