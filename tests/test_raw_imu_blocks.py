@@ -135,3 +135,20 @@ def test_fit_status_from_the_kept_residuals_equals_a_fresh_build(problem):
     prob._residuals = None
     built = prob.fit_status(x, rejected)
     assert kept == built
+
+
+def test_measurement_norms_equal_the_vectorised_factors(problem):
+    """The robust weights' residual norms (the blocks' numba rows at unit weight) against the
+    vectorised heading and log factors, for a subset of the measurements."""
+    p, _, x, _ = problem
+    for kind, aid in (("heading", p.headm), ("log", p.logm)):
+        m = np.arange(len(aid["node"])) % 4 != 1
+        k = aid["node"][m]
+        C_use, v_use, _, _ = raw_imu.aid_attitude(p, x, aid, m)
+        if kind == "heading":
+            res, _ = fmeas.heading(C_use, x.r[k], aid["z"][m], aid["sigma"][m])
+        else:
+            res, _, _ = fmeas.log_speed(C_use, v_use, x.aux[k][:, 0:4], aid["z"][m], aid["sigma"][m], aid["axis"][m],
+                                        aid["through_water"])
+        ref = np.linalg.norm(res, axis=1)
+        np.testing.assert_allclose(raw_imu.measurement_norms(p, x, kind, m), ref, rtol=1e-12, atol=1e-12)

@@ -1523,17 +1523,24 @@ def measurement_norms(p: Prepared, x: State, kind: str, m: NDArray) -> NDArray:
         res, _ = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
                                     np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
         res = res * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
-    elif kind == "heading":
-        hd = p.headm
-        k = hd["node"][m]
-        C_use, _, _, _ = aid_attitude(p, x, hd, m)
-        res, _ = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
+    elif kind in ("heading", "log"):
+        # the rows of residual_blocks (_heading_block, _log_block) at unit weight; their Jacobian
+        # rows go to a small scratch array
+        aid = p.headm if kind == "heading" else p.logm
+        ia, M, iM = _aid_offsets(aid, np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m))
+        C_all, v_all, aux_all, off = _node_arrays(x)
+        res, scratch, ones = np.empty((len(ia), 1)), np.empty((len(ia), 1, 13)), np.ones(len(aid["node"]))
+        if kind == "heading":
+            rr = x.r.a if isinstance(x.r, _ShiftedArray) else x.r
+            lat, lon, _ = frames.lla_from_ecef(rr)
+            _heading_block(C_all, off, aid["node"], ia, M, iM, np.swapaxes(frames.C_en(lat, lon), -1, -2), off,
+                           aid["z"], aid["sigma"], ones, scratch, res)
+        else:
+            _log_block(C_all, v_all, aux_all[:, 0:4], off, aid["node"], ia, M, iM, aid["u"], aid["w"], aid["z"],
+                       aid["sigma"], np.ascontiguousarray(aid["axis"], np.int64), bool(aid["through_water"]), ones, 9,
+                       scratch, res)
     else:
-        lg = p.logm
-        k = lg["node"][m]
-        C_use, v_use, _, _ = aid_attitude(p, x, lg, m)
-        res, _, _ = fmeas.log_speed(C_use, v_use, x.aux[k][:, 0:4], lg["z"][m], lg["sigma"][m], lg["axis"][m],
-                                    lg["through_water"])
+        raise ValueError(f"measurement_norms: unknown kind {kind!r}")
     return np.linalg.norm(res, axis=1)
 
 
