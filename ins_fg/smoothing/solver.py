@@ -1233,7 +1233,8 @@ class ChainConditionals:
 
     Attributes
     ----------
-    R : (n, D, D) upper triangular. S : (n, D, D). d : (n, D).
+    R : (n, D, D) upper triangular. S : (n, D, D), or (n - 1, D, D) (the last node's zero block
+    left out). d : (n, D).
     space : Space, the problem's (not augmented) space.
     """
 
