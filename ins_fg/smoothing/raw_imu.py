@@ -18,6 +18,7 @@ fixed-lag smoother and builds the :class:`~.solution.Solution`.
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -175,8 +176,20 @@ class Prepared:
         (m/s and rad; what :func:`release_record` keeps)."""
         if self.record_totals is not None:
             return self.record_totals
-        return {"n": len(self.imu_t_ns), "dv_mps": np.asarray(self.dv_mps.sum(axis=0), float),
-                "dtheta_rad": np.asarray(self.dth_rad.sum(axis=0), float)}
+        return {"n": len(self.imu_t_ns), "dv_mps": _column_sums(self.dv_mps), "dtheta_rad": _column_sums(self.dth_rad)}
+
+
+def _column_sums(a) -> NDArray:
+    """Column sums (3,) of a record's increments; of the log's counts (:class:`QuantizedArray`)
+    as the exact integer sums times the quantum, with the rows scaled after a gap corrected (no
+    float copy of the record)."""
+    if not isinstance(a, QuantizedArray):
+        return np.asarray(a.sum(axis=0), float)
+    out = np.sum(a.counts, axis=0, dtype=np.int64) * a.q
+    if a.row_index is not None and len(a.row_index):
+        rows = a.counts[a.row_index].astype(float) * a.q
+        out = out + np.sum(rows * (a.row_factor[:, None] - 1.0), axis=0)
+    return np.asarray(out, float)
 
 
 @numba.njit(cache=True)
@@ -373,15 +386,139 @@ def aid_attitude(p: Prepared, x, aid: dict, m: NDArray):
     velocity change to the measurement is ``C_node u + w`` (specific force resolved at the node,
     plus gravity and Coriolis), so a tilt of the node turns it."""
     i = np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m)  # gather once, not mask each array
-    k = aid["node"][i]
-    M = aid["dC"][i]
+    i, M, iM = _aid_offsets(aid, i)
+    C_all, v_all, _, off = _node_arrays(x)
+    C_use, v_use, dv_dth = _aid_products(C_all, v_all, off, aid["node"], i, M, iM, aid["u"], aid["w"])
+    return C_use, v_use, M, dv_dth
+
+
+def _aid_offsets(aid: dict, i: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """For the aids ``i`` (indices): ``(i, M, iM)``, the attitude offset of aid ``i[q]`` being
+    ``M[iM[q]]`` (the log's ``dC``, with a rotating IMU's table turn; no copy for every aid)."""
+    i = np.ascontiguousarray(i, np.int64)
+    full = len(i) == len(aid["node"]) and (len(i) == 0 or (i[0] == 0 and i[-1] == len(i) - 1))  # every aid, in order
     if aid["C_sb"] is not None:
-        M = M @ aid["C_sb"][i]
-    Ck = x.C[k]
-    u = aid["u"][i]
-    Cu = np.einsum("nij,nj->ni", Ck, u)
-    # -C [u]x, row by row: row r of C [u]x is C[r] x u
-    return Ck @ M, x.v[k] + Cu + aid["w"][i], M, -np.cross(Ck, u[:, None, :])
+        return i, aid["dC"][i] @ aid["C_sb"][i], np.arange(len(i))
+    return (i, aid["dC"], i) if full else (i, aid["dC"][i], np.arange(len(i)))
+
+
+def _node_arrays(x) -> tuple[NDArray, NDArray, NDArray, int]:
+    """``(C, v, aux, off)``: the node arrays of a :class:`State` (``off = 0``) or of a
+    :class:`_Shifted` one (row ``k - off`` holds node ``k``)."""
+    if isinstance(x.C, _ShiftedArray):
+        return x.C.a, x.v.a, x.aux.a, x.C.off
+    return x.C, x.v, x.aux, 0
+
+
+@numba.njit(cache=True)
+def _heading_block(C, off, node, i, M, iM, C_ne, lo, z, sigma, sw, A, res):
+    """The heading block's rows (as :func:`factors.measurements.heading` and the attitude offset
+    of :func:`aid_attitude` give them), weighted by ``sw``, into ``A`` (n, 1, D) (every entry)
+    and ``res`` (n, 1): ``C_ne`` of the nodes from ``lo`` on, the node arrays from ``off``."""
+    n = len(i)
+    Cu = np.empty((3, 3))
+    c = np.empty((3, 3))
+    for q in range(n):
+        a = i[q]
+        k = node[a]
+        mq = iM[q]
+        for r in range(3):
+            for e in range(3):
+                Cu[r, e] = C[k - off, r, 0] * M[mq, 0, e] + C[k - off, r, 1] * M[mq, 1, e] + C[k - off, r, 2] * M[mq, 2, e]
+        for r in range(2):
+            for e in range(3):
+                c[r, e] = C_ne[k - lo, r, 0] * Cu[0, e] + C_ne[k - lo, r, 1] * Cu[1, e] + C_ne[k - lo, r, 2] * Cu[2, e]
+        psi = np.arctan2(c[1, 0], c[0, 0])
+        s = sigma[a]
+        w = sw[a]
+        res[q, 0] = ((((psi - z[a] + np.pi) % (2 * np.pi)) - np.pi) / s) * w
+        den = c[0, 0] ** 2 + c[1, 0] ** 2
+        j1 = (-c[0, 0] * c[1, 2] + c[1, 0] * c[0, 2]) / den / s
+        j2 = (c[0, 0] * c[1, 1] - c[1, 0] * c[0, 1]) / den / s
+        for col in range(A.shape[2]):
+            A[q, 0, col] = 0.0
+        for col in range(3):  # the hull Jacobian times M^T (its first entry is zero)
+            A[q, 0, col] = (0.0 * M[mq, col, 0] + j1 * M[mq, col, 1] + j2 * M[mq, col, 2]) * w
+
+
+@numba.njit(cache=True)
+def _log_block(C, v, aux, off, node, i, M, iM, u, wv, z, sigma, axes, through, sw, aux0, A, res):
+    """The log block's rows (as :func:`factors.measurements.log_speed` with the velocity and
+    attitude offsets of :func:`aid_attitude` give them), weighted by ``sw``, into ``A`` (n, 1, D)
+    (every entry) and ``res`` (n, 1); the log's current and scale factor at ``aux[:, 0:4]``,
+    columns ``aux0 ..`` of ``A``."""
+    n = len(i)
+    Cu = np.empty((3, 3))
+    dv = np.empty((3, 3))
+    vu = np.empty(3)
+    rel = np.empty(3)
+    vb = np.empty(3)
+    jt = np.empty(3)
+    jv = np.empty(3)
+    for q in range(n):
+        a = i[q]
+        kk = node[a] - off
+        mq = iM[q]
+        u0, u1, u2 = u[a, 0], u[a, 1], u[a, 2]
+        for r in range(3):
+            c0, c1, c2 = C[kk, r, 0], C[kk, r, 1], C[kk, r, 2]
+            for e in range(3):
+                Cu[r, e] = c0 * M[mq, 0, e] + c1 * M[mq, 1, e] + c2 * M[mq, 2, e]
+            vu[r] = v[kk, r] + (c0 * u0 + c1 * u1 + c2 * u2) + wv[a, r]
+            dv[r, 0] = -(c1 * u2 - c2 * u1)
+            dv[r, 1] = -(c2 * u0 - c0 * u2)
+            dv[r, 2] = -(c0 * u1 - c1 * u0)
+        for r in range(3):
+            rel[r] = vu[r] - aux[kk, r] if through else vu[r]
+        for r in range(3):
+            vb[r] = Cu[0, r] * rel[0] + Cu[1, r] * rel[1] + Cu[2, r] * rel[2]
+        ax = axes[a]
+        f = 1.0 + aux[kk, 3]
+        s = sigma[a]
+        w = sw[a]
+        res[q, 0] = ((f * vb[ax] - z[a]) / s) * w
+        if ax == 0:  # the skew matrix's row on the log's axis
+            jt[0], jt[1], jt[2] = 0.0, -vb[2], vb[1]
+        elif ax == 1:
+            jt[0], jt[1], jt[2] = vb[2], 0.0, -vb[0]
+        else:
+            jt[0], jt[1], jt[2] = -vb[1], vb[0], 0.0
+        for e in range(3):
+            jt[e] = f * jt[e] / s
+            jv[e] = f * Cu[e, ax] / s
+        for col in range(A.shape[2]):
+            A[q, 0, col] = 0.0
+        for col in range(3):
+            A[q, 0, col] = ((jt[0] * M[mq, col, 0] + jt[1] * M[mq, col, 1] + jt[2] * M[mq, col, 2])
+                            + (jv[0] * dv[0, col] + jv[1] * dv[1, col] + jv[2] * dv[2, col])) * w
+            A[q, 0, 6 + col] = jv[col] * w
+            A[q, 0, aux0 + col] = (-f * Cu[col, ax] / s if through else 0.0) * w
+        A[q, 0, aux0 + 3] = vb[ax] / s * w
+
+
+@numba.njit(cache=True)
+def _aid_products(C, v, off, node, i, M, iM, u, w):
+    """:func:`aid_attitude`'s products for the aids ``i`` (node ``node[i]``, row ``node[i] - off``
+    of the node arrays ``C``, ``v``; ``M[iM]``): ``C_k M``, ``v_k + C_k u + w`` and
+    ``-C_k [u]x`` (row ``r`` of ``C [u]x`` is ``C[r] x u``), in one pass without gathered copies."""
+    n = len(i)
+    C_use = np.empty((n, 3, 3))
+    v_use = np.empty((n, 3))
+    dv = np.empty((n, 3, 3))
+    for q in range(n):
+        a = i[q]
+        k = node[a] - off
+        mq = iM[q]
+        u0, u1, u2 = u[a, 0], u[a, 1], u[a, 2]
+        for r in range(3):
+            c0, c1, c2 = C[k, r, 0], C[k, r, 1], C[k, r, 2]
+            for c in range(3):
+                C_use[q, r, c] = c0 * M[mq, 0, c] + c1 * M[mq, 1, c] + c2 * M[mq, 2, c]
+            v_use[q, r] = v[k, r] + (c0 * u0 + c1 * u1 + c2 * u2) + w[a, r]
+            dv[q, r, 0] = -(c1 * u2 - c2 * u1)
+            dv[q, r, 1] = -(c2 * u0 - c0 * u2)
+            dv[q, r, 2] = -(c0 * u1 - c1 * u0)
+    return C_use, v_use, dv
 
 
 def check_ins_kind(log: VoyageLog) -> None:
@@ -1167,6 +1304,15 @@ class _ShiftedArray:
         return self.a[np.asarray(idx) - self.off]
 
 
+def _node_rows(x, a: int, b: int) -> "State":
+    """Nodes ``a .. b - 1`` of a :class:`State` or a :class:`_Shifted` one, as views."""
+    if isinstance(x, _Shifted):
+        o = x.C.off
+        return State(x.C.a[a - o:b - o], x.r.a[a - o:b - o], x.v.a[a - o:b - o], x.z.a[a - o:b - o],
+                     x.aux.a[a - o:b - o])
+    return x.sub(a, b)
+
+
 class _Shifted:
     """A view of a state that holds nodes ``off, off + 1, ...`` indexed by global node number."""
 
@@ -1256,12 +1402,19 @@ def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, in
     """The between block's rows, in one pass: the whitened IMU rows ``W [J_i | J_b H_b | J_b dsf]``,
     ``W J_j`` and ``W res`` (rows 0-8), the bias transitions (diagonals ``dz_i``, ``dz_j``,
     residual ``r_z``: rows and columns ``9 ..``) and the auxiliary random walks (``-+inv_sq``,
-    residual ``r_aux``, columns from ``aux0``), into the zeroed ``Ai``, ``Aj``, ``bb``."""
+    residual ``r_aux``, columns from ``aux0``), into ``Ai``, ``Aj``, ``bb``: every entry is
+    written (the structural zeros too), so they may come uninitialised or from an earlier call."""
     n = W.shape[0]
     nz = H_b.shape[1]
     na = inv_sq.shape[1]
+    D = Ai.shape[2]
     wjb = np.empty(6)
     for q in range(n):
+        for r in range(Ai.shape[1]):
+            for c in range(D):
+                Ai[q, r, c] = 0.0
+                Aj[q, r, c] = 0.0
+            bb[q, r] = 0.0
         for r in range(9):
             for c in range(9):
                 si = 0.0
@@ -1302,58 +1455,88 @@ def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, in
             bb[q, 9 + nz + t] = r_aux[q, t]
 
 
+BLOCK_KINDS = ("between", "prior", "height", "fix", "heading", "log", "current_level", "zupt")
+"""The kinds of :func:`residual_blocks`, in the order it lists them."""
+
+
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
                     fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
-                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True):
+                    bhi: int | None = None, xoff: int = 0, with_prior: bool = True, kinds=None,
+                    between_out: tuple | None = None):
     """All whitened residual blocks: measurements of nodes ``[lo, hi)`` and the between-node
     factors ``k -> k + 1`` for ``k`` in ``[lo, bhi)`` (default ``hi - 1``). A list of
     ``(kind, keys, A-list, b)`` tuples, vectorised: keys (n, k) node indices, A list of
-    (n, rows, D), b (n, rows). ``x`` holds every node, or the nodes from ``xoff`` on."""
+    (n, rows, D), b (n, rows), in the order of :data:`BLOCK_KINDS`. ``x`` holds every node, or
+    the nodes from ``xoff`` on. ``kinds`` (a collection of :data:`BLOCK_KINDS`, optional): only
+    the blocks of those kinds (the same arrays as in the full list). ``between_out``: arrays
+    ``(A_i, A_j, b)`` no longer used, which the between block is written into when their shapes
+    fit (else it gets new ones)."""
     N = len(p.node_t) if hi is None else hi
     if xoff:
         x = _Shifted(x, xoff)
+    want = (lambda kind: True) if kinds is None else (lambda kind: kind in kinds)
     out = []
     i = np.arange(lo, N - 1 if bhi is None else bhi)
-    if len(i):
-        pre = fimu.Preintegrated(p.pre.dt_s[i], p.pre.dR[i], p.pre.dP_m[i], p.pre.dV_mps[i], p.pre.H_bias[i],
-                                 p.pre.cov[i], p.pre.bias_hat)
+    if len(i) and want("between"):
+        a, b = int(i[0]), int(i[-1]) + 1  # i is a range: views of the factors' and the nodes' arrays
+        pre = fimu.Preintegrated(p.pre.dt_s[a:b], p.pre.dR[a:b], p.pre.dP_m[a:b], p.pre.dV_mps[a:b],
+                                 p.pre.H_bias[a:b], p.pre.cov[a:b], p.pre.bias_hat)
         b6, dsf = effective_bias(p, L, x, i)
-        res, Ji, Jj, Jb = fimu.imu_residuals(pre, x.C[i], x.r[i], x.v[i], x.C[i + 1], x.r[i + 1], x.v[i + 1], b6)
+        xi, xj = _node_rows(x, a, b), _node_rows(x, a + 1, b + 1)
+        res, Ji, Jj, Jb = fimu.imu_residuals_kernel(pre, xi.C, xi.r, xi.v, xj.C, xj.r, xj.v, b6)
         n = len(i)
-        Ai = np.zeros((n, L.D, L.D))
-        Aj = np.zeros((n, L.D, L.D))
-        bb = np.zeros((n, L.D))
+        if between_out is not None and between_out[0].shape == (n, L.D, L.D):
+            Ai, Aj, bb = between_out  # overwritten (fresh pages of a voyage's rows cost more than their arithmetic)
+        else:
+            Ai, Aj, bb = np.empty((n, L.D, L.D)), np.empty((n, L.D, L.D)), np.empty((n, L.D))
         dt = pre.dt_s
-        za_i, zg_i = x.z[i][:, :L.ma], x.z[i][:, L.ma:]
-        za_j, zg_j = x.z[i + 1][:, :L.ma], x.z[i + 1][:, L.ma:]
+        za_i, zg_i = xi.z[:, :L.ma], xi.z[:, L.ma:]
+        za_j, zg_j = xj.z[:, :L.ma], xj.z[:, L.ma:]
         ra, dia, dja = fbias.bias_residuals(p.acc_proc, za_i, za_j, dt)
         rg, dig, djg = fbias.bias_residuals(p.gyr_proc, zg_i, zg_j, dt)
         # the auxiliary states: random walks
         sq = L.aux_rw_rts[None, :] * np.sqrt(dt)[:, None]
-        _fill_between(p.pre_whiten[i], Ji, Jj, Jb, res, L.H_b, dsf if dsf is not None else np.zeros((1, 6, 6)),
+        _fill_between(p.pre_whiten[a:b], Ji, Jj, Jb, res, L.H_b, dsf if dsf is not None else np.zeros((1, 6, 6)),
                       dsf is not None, L.sf.start if L.sf is not None else 0, np.hstack([dia, dig]),
-                      np.hstack([dja, djg]), np.hstack([ra, rg]), 1.0 / sq, (x.aux[i + 1] - x.aux[i]) / sq,
+                      np.hstack([dja, djg]), np.hstack([ra, rg]), 1.0 / sq, (xj.aux - xi.aux) / sq,
                       L.aux.start, Ai, Aj, bb)
         out.append(("between", np.stack([i, i + 1], 1), [Ai, Aj], bb))
     nodes = np.arange(lo, N)
+    geo: list = []
+
+    def node_geodetic():
+        """Geodetic latitude, longitude (rad), height (m) and C_ne of the nodes ``[lo, N)``, once."""
+        if not geo:
+            lat, lon, h = frames.lla_from_ecef(x.r[nodes])
+            geo.extend([lat, lon, h, None])
+        return geo
+
+    def node_C_ne():
+        g = node_geodetic()
+        if g[3] is None:
+            g[3] = np.swapaxes(frames.C_en(g[0], g[1]), -1, -2)
+        return g[3]
+
     # prior on the first node (batch) or the marginal from the fixed-lag window
-    if lo == 0 and prior is None and with_prior:
+    if lo == 0 and prior is None and with_prior and want("prior"):
         out.append(prior_block(p, L, x))
-    elif prior is not None and with_prior:
+    elif prior is not None and with_prior and want("prior"):
         out.append(prior(x))
     # height: sea level (the sea-surface state) or minus a depth-gauge depth
     hm = p.heightm
     m = (hm["node"] >= lo) & (hm["node"] < N)
-    if m.any():
+    if m.any() and want("height"):
         k = hm["node"][m]
-        res, J = fmeas.height(x.r[k] - 0.0, hm["z"][m] + x.aux[k][:, L.hs], hm["sigma"][m])
+        lat, lon, h = node_geodetic()[:3]
+        res, J = fmeas.height(x.r[k] - 0.0, hm["z"][m] + x.aux[k][:, L.hs], hm["sigma"][m],
+                              lla=(lat[k - lo], lon[k - lo], h[k - lo]))
         A = _pad(J, L, 0)
         A[:, 0, L.aux.start + L.hs] = -1.0 / hm["sigma"][m]
         out.append(("height", k[:, None], [A], res))
     # fixes (the vertical row only where the fix's altitude is used)
     fx = p.fixes
     m = (fx["node"] >= lo) & (fx["node"] < N) & fix_active if len(fx["node"]) else np.zeros(0, bool)
-    if m.any():
+    if m.any() and want("fix"):
         k = fx["node"][m]
         res, J = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
                                     np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
@@ -1361,37 +1544,37 @@ def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: ND
         w = np.sqrt(fix_w[m])[:, None] * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
         out.append(("fix", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
     hd = p.headm
-    if hd is not None:
+    if hd is not None and want("heading"):
         m = (hd["node"] >= lo) & (hd["node"] < N)
         if m.any():
             k = hd["node"][m]
-            C_use, _, M, _ = aid_attitude(p, x, hd, m)
-            res, J = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
-            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2)
-            w = np.sqrt(head_w[m])[:, None]
-            out.append(("heading", k[:, None], [_pad(J * w[:, :, None], L, 0)], res * w))
+            ia, M, iM = _aid_offsets(hd, np.flatnonzero(m))
+            C_all, _, _, off = _node_arrays(x)
+            A, res = np.empty((len(ia), 1, L.D)), np.empty((len(ia), 1))
+            _heading_block(C_all, off, hd["node"], ia, M, iM, node_C_ne(), lo, hd["z"], hd["sigma"],
+                           np.sqrt(head_w), A, res)
+            out.append(("heading", k[:, None], [A], res))
     lg = p.logm
-    if lg is not None:
+    if lg is not None and want("log"):
         m = (lg["node"] >= lo) & (lg["node"] < N)
         if m.any():
             k = lg["node"][m]
-            C_use, v_use, M, dv_dth = aid_attitude(p, x, lg, m)
-            res, J, Ja = fmeas.log_speed(C_use, v_use, x.aux[k][:, L.log_cols], lg["z"][m], lg["sigma"][m],
-                                         lg["axis"][m], lg["through_water"])
-            J[:, :, 0:3] = J[:, :, 0:3] @ np.swapaxes(M, -1, -2) + J[:, :, 6:9] @ dv_dth
-            w = np.sqrt(log_w[m])[:, None]
-            A = _pad(J * w[:, :, None], L, 0)
-            A[:, :, L.aux.start:L.aux.start + 4] = Ja * w[:, :, None]
-            out.append(("log", k[:, None], [A], res * w))
-    if p.use_aux:
-        lat, lon, _ = frames.lla_from_ecef(x.r[nodes])
+            ia, M, iM = _aid_offsets(lg, np.flatnonzero(m))
+            C_all, v_all, aux_all, off = _node_arrays(x)
+            A, res = np.empty((len(ia), 1, L.D)), np.empty((len(ia), 1))
+            _log_block(C_all, v_all, aux_all[:, L.log_cols], off, lg["node"], ia, M, iM, lg["u"], lg["w"], lg["z"],
+                       lg["sigma"], np.ascontiguousarray(lg["axis"], np.int64), bool(lg["through_water"]),
+                       np.sqrt(log_w), L.aux.start, A, res)
+            out.append(("log", k[:, None], [A], res))
+    if p.use_aux and want("current_level"):
+        lat, lon = node_geodetic()[:2]
         up = frames.up_ecef(lat, lon)
         res = (np.sum(up * x.aux[nodes][:, 0:3], axis=1) / 1e-3)[:, None]
         A = np.zeros((len(nodes), 1, L.D))
         A[:, 0, L.aux.start:L.aux.start + 3] = up / 1e-3
         out.append(("current_level", nodes[:, None], [A], res))
     z = p.zupt_nodes[(p.zupt_nodes >= lo) & (p.zupt_nodes < N)]
-    if len(z):
+    if len(z) and want("zupt"):
         res, J = fmeas.zero_velocity(x.v[z], p.cfg.zupt_sigma_mps)
         out.append(("zupt", z[:, None], [_pad(J, L, 0)], res))
     return out
@@ -1410,17 +1593,24 @@ def measurement_norms(p: Prepared, x: State, kind: str, m: NDArray) -> NDArray:
         res, _ = fmeas.position_fix(body_attitude(p, x, k), x.r[k], fx["r_e"][m], fx["lat"][m], fx["lon"][m], fx["cov"][m],
                                     np.asarray(p.cfg.lever_arm_b_m, float), x.v[k], fx["dt_s"][m])
         res = res * np.c_[np.ones((len(k), 2)), fx["use_v"][m]]
-    elif kind == "heading":
-        hd = p.headm
-        k = hd["node"][m]
-        C_use, _, _, _ = aid_attitude(p, x, hd, m)
-        res, _ = fmeas.heading(C_use, x.r[k], hd["z"][m], hd["sigma"][m])
+    elif kind in ("heading", "log"):
+        # the rows of residual_blocks (_heading_block, _log_block) at unit weight; their Jacobian
+        # rows go to a small scratch array
+        aid = p.headm if kind == "heading" else p.logm
+        ia, M, iM = _aid_offsets(aid, np.flatnonzero(m) if np.asarray(m).dtype == bool else np.asarray(m))
+        C_all, v_all, aux_all, off = _node_arrays(x)
+        res, scratch, ones = np.empty((len(ia), 1)), np.empty((len(ia), 1, 13)), np.ones(len(aid["node"]))
+        if kind == "heading":
+            rr = x.r.a if isinstance(x.r, _ShiftedArray) else x.r
+            lat, lon, _ = frames.lla_from_ecef(rr)
+            _heading_block(C_all, off, aid["node"], ia, M, iM, np.swapaxes(frames.C_en(lat, lon), -1, -2), off,
+                           aid["z"], aid["sigma"], ones, scratch, res)
+        else:
+            _log_block(C_all, v_all, aux_all[:, 0:4], off, aid["node"], ia, M, iM, aid["u"], aid["w"], aid["z"],
+                       aid["sigma"], np.ascontiguousarray(aid["axis"], np.int64), bool(aid["through_water"]), ones, 9,
+                       scratch, res)
     else:
-        lg = p.logm
-        k = lg["node"][m]
-        C_use, v_use, _, _ = aid_attitude(p, x, lg, m)
-        res, _, _ = fmeas.log_speed(C_use, v_use, x.aux[k][:, 0:4], lg["z"][m], lg["sigma"][m], lg["axis"][m],
-                                    lg["through_water"])
+        raise ValueError(f"measurement_norms: unknown kind {kind!r}")
     return np.linalg.norm(res, axis=1)
 
 
@@ -1494,6 +1684,7 @@ class RawImuProblem:
         self.fix_active = np.ones(len(p.fixes["node"]), bool)
         self.seams: dict[int, State] = {}
         self._unweighted = None  # (x, fix_active, blocks) of the last whole-voyage call
+        self._residuals = None  # (x, fix_active, [(kind, keys, b)]) of those blocks, after forget()
 
     def blocks(self, x: State, lo: int, hi: int, prior: Any) -> list:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
@@ -1507,11 +1698,21 @@ class RawImuProblem:
         if lo != 0 or hi != self.n_nodes or prior is not None:
             return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
         c = self._unweighted
-        if c is None or c[0] is not x or not np.array_equal(c[1], self.fix_active):
+        p = self.p
+        ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
+        if c is not None and c[0] is x and not np.array_equal(c[1], self.fix_active):
+            # the same state, other fixes active (the robust stage after the least-squares one):
+            # only the fixes' block changes
+            fresh = residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior, kinds=("fix",))
+            kept = [blk for blk in c[2] if blk[0] != "fix"]
+            c = (x, self.fix_active.copy(), sorted(kept + fresh, key=lambda blk: BLOCK_KINDS.index(blk[0])))
+            self._unweighted = c
+        elif c is None or c[0] is not x:
+            spare = self._spare_between()
             self._unweighted = c = None  # memory: the old blocks go before the new ones are built
-            p = self.p
-            ones = (np.ones(len(p.fixes["node"])), np.ones(len(w.head)), np.ones(len(w.log)))
-            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior))
+            c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior,
+                                                            between_out=spare))
+            del spare
             self._unweighted = c
         sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
               "log": np.sqrt(w.log)}
@@ -1523,9 +1724,33 @@ class RawImuProblem:
             out.append((kind, keys, As, b))
         return out
 
+    def _spare_between(self) -> tuple | None:
+        """The kept blocks' between arrays ``(A_i, A_j, b)`` if nothing but the kept blocks holds
+        them (the caller let go of every list :meth:`blocks` returned at that state), for the
+        next state's between block to be written into; else None (they stay as they are)."""
+        c = self._unweighted
+        if c is None:
+            return None
+        blk = [t for t in c[2] if t[0] == "between"]
+        if len(blk) != 1:
+            return None
+        As, b = blk[0][2], blk[0][3]
+        del blk
+        # held by the kept tuple only (plus this frame's name and the call's argument); each
+        # array by its list (or the tuple) only: no other list of these blocks is alive
+        if sys.getrefcount(As) != 3 or len(As) != 2 or sys.getrefcount(b) != 3:
+            return None
+        Ai, Aj = As
+        if sys.getrefcount(Ai) != 3 or sys.getrefcount(Aj) != 3:
+            return None
+        return Ai, Aj, b
+
     def forget(self) -> None:
-        """Drop the blocks kept by :meth:`blocks` (memory)."""
+        """Drop the blocks kept by :meth:`blocks` (memory), all but their residuals: at the same
+        state, :meth:`fit_status` needs no more."""
+        c = self._unweighted
         self._unweighted = None
+        self._residuals = None if c is None else (c[0], c[1], [(kind, keys, b) for kind, keys, _, b in c[2]])
 
     def retract(self, x: State, d_nodes: NDArray, d_static: NDArray | None, lo: int) -> State:
         """A copy of ``x`` with the steps ``d_nodes`` (nodes ``lo, lo + 1, ...``) applied."""
@@ -1557,7 +1782,13 @@ class RawImuProblem:
         w = {"fix": 1.0 - rejected.get("fix", np.zeros(nf, bool)),
              "heading": 1.0 - rejected.get("heading", np.zeros(len(p.headm["node"]) if p.headm else 0, bool)),
              "log": 1.0 - rejected.get("log", np.zeros(len(p.logm["node"]) if p.logm else 0, bool))}
-        blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
+        kept = self._residuals
+        if kept is not None and kept[0] is x and kept[1].all() and not self.seams:
+            # the unweighted residuals at this state are known (every fix was active): a rejected
+            # measurement's weight is zero, the others' one, so its rows are scaled by 0 or 1
+            blocks = [(kind, keys, [], b * w[kind][:, None] if kind in w else b) for kind, keys, b in kept[2]]
+        else:
+            blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
         if self.seams:
             blocks = self._seams_at_window_solutions(blocks)
         counts = {}
