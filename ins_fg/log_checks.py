@@ -273,11 +273,13 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                                       f"t = {tk[j + 1] / 1e9:.6f} s (a leap second or a logger clock reset?); "
                                       f"kept as a gap"})
 
-    nonfinite = np.zeros(n, bool) if compact else _nonfinite_rows(th, dv)  # counts are finite
-    nonfinite &= keep
-    _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t, "imu_nonfinite")
-    counts["imu_nonfinite"] = int(nonfinite.sum())
-    keep &= ~nonfinite
+    if not compact:  # counts are finite
+        nonfinite = _nonfinite_rows(th, dv)
+        nonfinite &= keep
+        _drop_event(events, "/imu", "non-finite (NaN or Inf)", nonfinite, t, "imu_nonfinite")
+        counts["imu_nonfinite"] = int(nonfinite.sum())
+        _clear(keep, nonfinite)
+        del nonfinite
 
     # frozen output, on an IMU whose output moves: a sample within one count (every channel) of
     # the one before it starts or extends a flat run; the run's first sample is the last good
@@ -299,19 +301,17 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
                 frozen[ik[fz]] = True
         del kept
     _drop_event(events, "/imu", "frozen output (every channel repeats one value)", frozen, t, "imu_frozen")
-    keep &= ~frozen
+    _clear(keep, frozen)
 
     # a saturated axis: a sample's rate (its increment over the nominal interval) at the full scale
     saturated = np.zeros(n, bool)
     lims = [gyro_range_dps * DEG if gyro_range_dps else None] * 3 + [accel_range_mps2] * 3
     for c, lim, u in zip(cols, lims, unit):
         if lim:
-            thr = (1.0 - SATURATED_REL_TOL) * lim * (dt_nom / 1e9) / u
-            with np.errstate(invalid="ignore"):
-                saturated |= (c >= thr) | (c <= -thr)  # |c| >= thr, NaN never (and no abs of INT32_MIN)
-    saturated &= keep
+            # |c| >= thr, NaN never (and no abs of INT32_MIN), marked in place
+            _mark_at_least(saturated, keep, c, (1.0 - SATURATED_REL_TOL) * lim * (dt_nom / 1e9) / u)
     _drop_event(events, "/imu", "saturated axis (at the sensor's full scale)", saturated, t, "imu_saturated")
-    keep &= ~saturated
+    _clear(keep, saturated)
     counts["imu_frozen"] = int(frozen.sum())
     counts["imu_saturated"] = int(saturated.sum())
     if keep.sum() < 2:
@@ -382,6 +382,22 @@ def _flat_steps(c, tol):
     for i in range(1, n):
         out[i] = abs(c[i] - c[i - 1]) <= tol
     return out
+
+
+@numba.njit(cache=True)
+def _clear(keep, mask):
+    """``keep &= ~mask`` in place, without a record-long temporary."""
+    for i in range(len(keep)):
+        if mask[i]:
+            keep[i] = False
+
+
+@numba.njit(cache=True)
+def _mark_at_least(out, keep, c, thr):
+    """``out |= keep & ((c >= thr) | (c <= -thr))`` in place (NaN is never marked)."""
+    for i in range(len(out)):
+        if keep[i] and (c[i] >= thr or c[i] <= -thr):
+            out[i] = True
 
 
 @numba.njit(cache=True)
