@@ -75,7 +75,7 @@ def test_other_topics_are_read_without_decompressing_imu(log_path, decompressed)
 def test_the_indexed_and_the_streaming_reader_agree(log_path, monkeypatch):
     a = read_log(log_path)
     assert a.warnings == [] and len(a.imu_t_ns) == 24000 and np.all(np.diff(a.imu_t_ns) == 50_000_000)
-    monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col: False)
+    monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col, index=None: False)
     b = read_log(log_path)
     assert b.warnings == []
     _same(a, b)
@@ -107,7 +107,7 @@ def test_a_chunk_with_a_bad_crc_is_skipped_with_a_warning_that_names_it(log_path
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     if not indexed:
-        monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col: False)
+        monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col, index=None: False)
     log = read_log(bad, with_imu=False)
     assert len(log.warnings) == 1
     w = log.warnings[0]
@@ -132,7 +132,7 @@ def test_a_corrupt_chunk_that_defined_a_channel_costs_that_channel_with_a_warnin
     data[c.chunk_start_offset + 9 + 24] ^= 0xFF
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col: False)
+    monkeypatch.setattr(ml, "_read_indexed", lambda f, size, col, index=None: False)
     log = read_log(bad, with_imu=False)
     assert "CRC" in log.warnings[0] and len(log.warnings) >= 2
     assert all("its Channel record was in a corrupt chunk (at byte" in w for w in log.warnings[1:])

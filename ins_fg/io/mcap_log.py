@@ -1056,87 +1056,205 @@ def _chunk_data(body) -> bytes:
     return buf
 
 
-def _read_indexed(f, size: int, col: _Collector) -> bool:
-    """Read through the summary's chunk index, decompressing only the chunks that hold a channel
-    asked for. Returns False (having read nothing) when the file has no usable summary."""
+@dataclass(frozen=True, eq=False)
+class LogIndex:
+    """A log file's summary, read once (:func:`log_index`) for many :func:`read_log` calls on
+    the same file (``read_log(..., index=...)``): the fixed-lag smoothers read a month-long log
+    window by window, and parsing its chunk index afresh for every window cost a second of CPU
+    and tens of MB of short-lived Python objects a window, which fragmented the interpreter's
+    small-object arenas (the resident set crept up window after window, issue 13).
+
+    The chunk index is kept as arrays, sorted by file offset: per chunk its offset and length,
+    the length of its message indexes and its messages' first and last log times (Unix ns); the
+    message index offsets of its channels as one flat list (``mi_start[i]:mi_start[i + 1]``).
+    ``size`` and ``mtime_ns`` are the file's when it was indexed: a :func:`read_log` of a file
+    that has changed since ignores the index and reads the file's own summary.
+    """
+
+    path: Path
+    size: int
+    mtime_ns: int
+    metadata: dict[str, dict[str, str]]
+    schemas: dict[int, tuple[str, str]]            # id -> (name, encoding)
+    channels: dict[int, tuple[str, str, int]]      # id -> (topic, message encoding, schema id)
+    message_counts: dict[int, int] | None          # channel id -> messages (the summary's statistics)
+    message_end_ns: int | None                     # the statistics' last message log time
+    chunk_offset: NDArray                          # (m,) uint64, ascending
+    chunk_length: NDArray                          # (m,) uint64
+    message_index_length: NDArray                  # (m,) uint64
+    chunk_start_ns: NDArray                        # (m,) uint64, first message log time
+    chunk_end_ns: NDArray                          # (m,) uint64, last message log time
+    mi_start: NDArray                              # (m + 1,) int64
+    mi_channel: NDArray                            # (k,) int64, channel ids, in the summary's order
+    mi_offset: NDArray                             # (k,) uint64, file offsets of their MessageIndex records
+
+    def topics(self) -> set[str]:
+        """The topics of the log's channels."""
+        return {ch[0] for ch in self.channels.values()}
+
+    def topic_counts(self) -> dict[str, int]:
+        """Messages per topic (from the summary's statistics; empty without them)."""
+        out: dict[str, int] = {}
+        for cid, n in (self.message_counts or {}).items():
+            if cid in self.channels:
+                t = self.channels[cid][0]
+                out[t] = out.get(t, 0) + int(n)
+        return out
+
+    def current(self, path: Path, size: int) -> bool:
+        """Whether this index is of ``path`` as it is now (same file, size and modification time)."""
+        try:
+            st = path.stat()
+        except OSError:
+            return False
+        return (size == self.size and st.st_mtime_ns == self.mtime_ns and
+                (path == self.path or path.resolve() == self.path.resolve()))
+
+
+def _summary_index(f, path: Path, size: int) -> tuple[LogIndex | None, str]:
+    """The file's summary as a :class:`LogIndex`, or None (with why, where the summary is
+    there but damaged) when it has no usable one."""
     from mcap.exceptions import McapError
     from mcap.reader import SeekingReader
 
     import zlib
 
     if size < 2 * len(_MAGIC) + 29:
-        return False
+        return None, ""
     f.seek(size - len(_MAGIC) - 29)
     tail = f.read(29 + len(_MAGIC))
     if tail[29:] != _MAGIC:
-        return False
+        return None, ""
     op, ln = _REC.unpack_from(tail, 0)
     summary_start, _, summary_crc = struct.unpack_from("<QQI", tail, 9)
     if op != _OP_FOOTER or ln != 20 or summary_start == 0:
-        return False
+        return None, ""
     foot = size - len(_MAGIC) - 29
     if not len(_MAGIC) <= summary_start <= foot:
-        col.summary_note = f"the footer puts the summary at byte {summary_start}, outside the file"
-        return False
+        return None, f"the footer puts the summary at byte {summary_start}, outside the file"
     if summary_crc:
         # the summary drives every seek: a damaged one must not be used (its CRC runs from the
         # summary's start through the footer's summary_offset_start field)
         f.seek(summary_start)
         crc = zlib.crc32(f.read(foot + 9 + 16 - summary_start))
         if crc != summary_crc:
-            col.summary_note = (f"the summary section (bytes {summary_start} to {foot}) fails its CRC "
-                                f"({crc:#010x}, the footer says {summary_crc:#010x})")
-            return False
+            return None, (f"the summary section (bytes {summary_start} to {foot}) fails its CRC "
+                          f"({crc:#010x}, the footer says {summary_crc:#010x})")
     try:
         f.seek(0)
         rd = SeekingReader(f)
         summ = rd.get_summary()
         if summ is None or not summ.chunk_indexes:
-            return False
+            return None, ""
         for ci in summ.chunk_indexes:
             if not (len(_MAGIC) <= ci.chunk_start_offset
                     and ci.chunk_start_offset + ci.chunk_length + ci.message_index_length <= summary_start):
-                col.summary_note = (f"the chunk index puts a chunk of {ci.chunk_length} bytes at byte "
-                                    f"{ci.chunk_start_offset}, outside the data section")
-                return False
+                return None, (f"the chunk index puts a chunk of {ci.chunk_length} bytes at byte "
+                              f"{ci.chunk_start_offset}, outside the data section")
         if summ.statistics is not None and summ.statistics.metadata_count > len(summ.metadata_indexes):
-            return False  # metadata the summary does not index: only a full pass finds it
+            return None, ""  # metadata the summary does not index: only a full pass finds it
         meta = {m.name: dict(m.metadata) for m in rd.iter_metadata()}
     except (McapError, struct.error, ValueError, EOFError, KeyError, IndexError):
-        return False
-    col.metadata.update(meta)
-    for sid, sch in summ.schemas.items():
-        col.add_schema(sid, sch.name, sch.encoding)
-    for cid, ch in summ.channels.items():
-        col.add_channel(cid, ch.topic, ch.message_encoding, ch.schema_id)
-    col.imu_samples_hint = size // 28
-    if summ.statistics is not None:  # a hint only: no more blocks than the file has room for
-        col.imu_blocks_hint = min(size // _IMU_HDR.size, sum(n for c, n in summ.statistics.channel_message_counts.items()
-                                                             if col.kind.get(c) == "imu"))
+        return None, ""
     chunks = sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    col.earliest = min(c.message_start_time for c in chunks)
-    for ci in chunks:
-        ids = ci.message_index_offsets.keys()
+    u64 = np.uint64
+    try:
+        cols = [np.array([getattr(c, k) for c in chunks], u64) for k in
+                ("chunk_start_offset", "chunk_length", "message_index_length", "message_start_time",
+                 "message_end_time")]
+        mi_n = np.array([len(c.message_index_offsets) for c in chunks], np.int64)
+        mi_channel = np.fromiter(chain.from_iterable(c.message_index_offsets.keys() for c in chunks), np.int64,
+                                 int(mi_n.sum()))
+        mi_offset = np.fromiter(chain.from_iterable(c.message_index_offsets.values() for c in chunks), u64,
+                                int(mi_n.sum()))
+    except (OverflowError, TypeError, ValueError):
+        return None, ""
+    st = summ.statistics
+    idx = LogIndex(path=path, size=size, mtime_ns=path.stat().st_mtime_ns, metadata=meta,
+                   schemas={sid: (sch.name, sch.encoding) for sid, sch in summ.schemas.items()},
+                   channels={cid: (ch.topic, ch.message_encoding, ch.schema_id) for cid, ch in summ.channels.items()},
+                   message_counts=None if st is None else {int(c): int(n) for c, n in st.channel_message_counts.items()},
+                   message_end_ns=None if st is None else int(st.message_end_time),
+                   chunk_offset=cols[0], chunk_length=cols[1], message_index_length=cols[2], chunk_start_ns=cols[3],
+                   chunk_end_ns=cols[4], mi_start=np.concatenate([[0], np.cumsum(mi_n)]).astype(np.int64),
+                   mi_channel=mi_channel, mi_offset=mi_offset)
+    return idx, ""
+
+
+def log_index(path: str | Path) -> LogIndex | None:
+    """A log's summary (its chunk index, channels, schemas, metadata and statistics), read once,
+    for :func:`read_log` ``(..., index=...)`` calls on the same file; None when the file has
+    no usable summary (e.g. a truncated file: :func:`read_log` then reads it front to back)."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(f"{p}: no such file")
+    with open(p, "rb") as f:
+        if f.read(8) != _MAGIC:
+            return None
+        return _summary_index(f, p, p.stat().st_size)[0]
+
+
+def _in_range_chunks(idx: LogIndex, time_range: tuple[int, int] | None) -> NDArray:
+    """Positions (ascending file offset) of the chunks that can hold a message of ``time_range``
+    (Unix ns; /imu blocks up to :data:`IMU_RANGE_MARGIN_NS` before it): all without one."""
+    m = len(idx.chunk_offset)
+    if time_range is None:
+        return np.arange(m)
+    lo, hi = time_range[0] - IMU_RANGE_MARGIN_NS, time_range[1]
+    top = (1 << 64) - 1
+    if hi < 0 or lo > top:
+        return np.zeros(0, np.int64)
+    keep = np.ones(m, bool)
+    if lo > 0:
+        keep &= ~(idx.chunk_end_ns < np.uint64(lo))
+    if hi < top:
+        keep &= ~(idx.chunk_start_ns > np.uint64(hi))
+    return np.flatnonzero(keep)
+
+
+def _read_indexed(f, size: int, col: _Collector, index: LogIndex | None = None) -> bool:
+    """Read through the summary's chunk index (``index``, or the file's own summary read now),
+    decompressing only the chunks that hold a channel asked for. Returns False (having read
+    nothing) when the file has no usable summary."""
+    idx = index
+    if idx is None or not idx.current(col.path, size):
+        idx, note = _summary_index(f, col.path, size)
+        if idx is None:
+            col.summary_note = note
+            return False
+    col.metadata.update({k: dict(v) for k, v in idx.metadata.items()})
+    for sid, (name, enc) in idx.schemas.items():
+        col.add_schema(sid, name, enc)
+    for cid, (topic, enc, sid) in idx.channels.items():
+        col.add_channel(cid, topic, enc, sid)
+    col.imu_samples_hint = size // 28
+    if idx.message_counts is not None:  # a hint only: no more blocks than the file has room for
+        col.imu_blocks_hint = min(size // _IMU_HDR.size, sum(n for c, n in idx.message_counts.items()
+                                                             if col.kind.get(c) == "imu"))
+    col.earliest = int(idx.chunk_start_ns.min())
+    mi_start, mi_channel, mi_offset = idx.mi_start, idx.mi_channel, idx.mi_offset
+    for i in _in_range_chunks(idx, col.time_range).tolist():
+        a, b = int(mi_start[i]), int(mi_start[i + 1])
+        ids = mi_channel[a:b].tolist()
         if ids and not col.wanted(ids):
             continue
-        if col.time_range is not None and (ci.message_end_time < col.time_range[0] - IMU_RANGE_MARGIN_NS
-                                           or ci.message_start_time > col.time_range[1]):
-            continue  # no message of the range can be in it
-        where = (f"at byte {ci.chunk_start_offset} (log times {ci.message_start_time} to "
-                 f"{ci.message_end_time} ns)")
-        f.seek(ci.chunk_start_offset)
-        raw = f.read(ci.chunk_length + ci.message_index_length)
-        if len(raw) < ci.chunk_length or raw[0] != _OP_CHUNK:
-            col.warnings.append(f"{col.path}: the chunk index points at byte {ci.chunk_start_offset}, where no "
-                                f"chunk of {ci.chunk_length} bytes is; that chunk is skipped")
+        off, clen, mlen = int(idx.chunk_offset[i]), int(idx.chunk_length[i]), int(idx.message_index_length[i])
+        where = (f"at byte {off} (log times {int(idx.chunk_start_ns[i])} to "
+                 f"{int(idx.chunk_end_ns[i])} ns)")
+        f.seek(off)
+        raw = f.read(clen + mlen)
+        if len(raw) < clen or raw[0] != _OP_CHUNK:
+            col.warnings.append(f"{col.path}: the chunk index points at byte {off}, where no "
+                                f"chunk of {clen} bytes is; that chunk is skipped")
             continue
-        index = None
+        index_ = None
         if ids:
+            offsets = dict(zip(ids, mi_offset[a:b].tolist()))
             mine = [c for c in ids if col.kind.get(c) is not None]
-            index = _message_index(raw, ci.chunk_start_offset, ci.message_index_offsets, mine)
-            if index is not None and any(c not in col.kind for c in ids):
-                index = None  # a channel the summary does not know: walk the chunk
-        col.chunk(memoryview(raw)[9:ci.chunk_length], where, index)
+            index_ = _message_index(raw, off, offsets, mine)
+            if index_ is not None and any(c not in col.kind for c in ids):
+                index_ = None  # a channel the summary does not know: walk the chunk
+        col.chunk(memoryview(raw)[9:clen], where, index_)
     return True
 
 
@@ -1395,7 +1513,7 @@ are 1 s) would lose the samples at the range's start."""
 
 def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool = True, *,
              start_ns: int | None = None, time_range_s: tuple[float, float] | None = None,
-             compact_imu: bool = False) -> VoyageLog:
+             compact_imu: bool = False, index: LogIndex | None = None) -> VoyageLog:
     """Read a voyage log, decoding only the topics asked for.
 
     With a summary (any complete MCAP file), the reader seeks by the chunk index and decompresses
@@ -1438,6 +1556,10 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         ``imu_dv_mps`` are then :class:`QuantizedArray` (int32 counts times the quantum, 12
         bytes a sample instead of 24, read as the same float64 values). Blocks whose quanta
         differ from the first block's are decoded to float64 as usual.
+    index : LogIndex, optional
+        The file's summary read once by :func:`log_index`, for many reads of one file (the
+        fixed-lag windows): the chunk index is then not parsed again. Ignored if the file has
+        changed since (its size or modification time).
 
     Returns
     -------
@@ -1465,7 +1587,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         if head != _MAGIC:
             raise LogError(f"{p}: not an MCAP file (bad magic {head!r})")
         size = p.stat().st_size
-        if not _read_indexed(f, size, col):
+        if not _read_indexed(f, size, col, index):
             note = col.summary_note
             col = _Collector(p, topics, with_imu, rng_ns, compact_imu)
             _read_stream(f, size, col)
@@ -1534,14 +1656,16 @@ def iter_imu(path: str | Path, span_s: float, t0_s: float = 0.0, t1_s: float | N
     :func:`read_log`)."""
     if not span_s > 0:
         raise ValueError(f"iter_imu: span_s must be > 0, got {span_s}")
-    base = log_start_ns(path)
+    idx = log_index(path)  # the summary, read once for every span
+    base = log_start_ns(path, index=idx)
     if t1_s is None:
-        end = log_end_ns(path)
+        end = log_end_ns(path) if idx is None else idx.message_end_ns
         t1_s = (end - (base or 0)) / 1e9 + 1e-9 if end is not None else None
     lo = t0_s
     while t1_s is None or lo < t1_s:
         hi = lo + span_s if t1_s is None else min(lo + span_s, t1_s)
-        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base, compact_imu=compact_imu)
+        part = read_log(path, topics=[topic], time_range_s=(lo, hi), start_ns=base, compact_imu=compact_imu,
+                        index=idx)
         if part.imu_t_ns is not None:
             yield part.imu_t_ns, part.imu_dtheta_rad, part.imu_dv_mps
         elif t1_s is None and lo > t0_s:
@@ -1563,10 +1687,10 @@ def log_end_ns(path: str | Path) -> int | None:
     return int(summ.statistics.message_end_time)
 
 
-def log_start_ns(path: str | Path) -> int | None:
+def log_start_ns(path: str | Path, index: LogIndex | None = None) -> int | None:
     """The voyage start (Unix ns) a log's metadata states, or None (no chunk is decompressed when
-    the file has its summary)."""
-    lg = read_log(path, topics=[], with_imu=False)
+    the file has its summary; ``index``: the summary already read, :func:`log_index`)."""
+    lg = read_log(path, topics=[], with_imu=False, index=index)
     return lg.start_ns if lg.start_source in START_METADATA else None
 
 

@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 from .. import progress as prog
 from ..ins import error_model as em
 from ..io.atomic import atomic_open
-from ..io.mcap_log import VoyageLog, log_end_ns, read_log
+from ..io.mcap_log import START_METADATA, VoyageLog, log_end_ns, log_index, read_log
 from ..log_checks import check_log
 from ..units import HOUR
 from . import solver as sv
@@ -100,17 +100,32 @@ def _topics_of(path: Path) -> tuple[set[str], dict[str, int]]:
 
 
 class _PathSource:
-    """Spans of a log file, read as they are needed."""
+    """Spans of a log file, read as they are needed.
+
+    The file's summary is read once (:func:`.mcap_log.log_index`) and handed to every window's
+    read, as is the voyage start its metadata states: a window's read then parses neither again
+    (issue 13: on a 90-day log each parse of the chunk index made about 100 MB of short-lived
+    Python objects, twice a window, and the interpreter's arenas they fragmented were the memory
+    curve's creep). A file without a usable summary is read as before."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.topics, self.counts = _topics_of(path)
-        end = log_end_ns(path)
-        self.start_ns = read_log(path, topics=[], with_imu=False).start_ns
+        self.index = log_index(path)
+        if self.index is not None:
+            self.topics, self.counts = self.index.topics(), self.index.topic_counts()
+            end = self.index.message_end_ns
+        else:
+            self.topics, self.counts = _topics_of(path)
+            end = log_end_ns(path)
+        head = read_log(path, topics=[], with_imu=False, index=self.index)
+        self.start_ns = head.start_ns
+        # the start the metadata states (None: a window's read_log refuses the time range)
+        self._meta_start_ns = head.start_ns if head.start_source in START_METADATA else None
         self.end_s = None if end is None else (end - self.start_ns) / 1e9
 
     def read(self, lo_s: float, hi_s: float) -> VoyageLog:
-        return read_log(self.path, topics=list(TOPICS), with_imu=False, time_range_s=(lo_s, hi_s))
+        return read_log(self.path, topics=list(TOPICS), with_imu=False, time_range_s=(lo_s, hi_s),
+                        start_ns=self._meta_start_ns, index=self.index)
 
     def n_fixes(self) -> int | None:
         return self.counts.get("/fix")

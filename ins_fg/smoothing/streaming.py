@@ -38,7 +38,8 @@ import numpy as np
 
 from .. import progress as prog
 from ..io.atomic import atomic_open
-from ..io.mcap_log import IMU_RANGE_MARGIN_NS, NavSeries, VoyageLog, log_end_ns, log_start_ns, read_log
+from ..io.mcap_log import (IMU_RANGE_MARGIN_NS, NavSeries, VoyageLog, log_end_ns, log_index, log_start_ns,
+                           read_log)
 from ..log_checks import check_log
 from . import raw_imu, solver
 from .config import SmootherConfig, SmootherError
@@ -402,11 +403,13 @@ class ReadAhead:
     A range's log equals ``read_log(path, topics, time_range_s=range)``: JSON records and fixes
     whose log time lies in ``[lo, hi]``, /imu samples whose time lies in ``(lo, hi]``
     (tests/test_streaming.py). The voyage start of the log's metadata is looked up once and given
-    to every read, which then parses the summary once, not twice."""
+    to every read, and so is the file's summary (:func:`.mcap_log.log_index`, read once): a read
+    parses neither again."""
 
     def __init__(self, path: str | Path, topics: list[str], span_s: float) -> None:
         self.path, self.topics, self.span_s = Path(path), list(topics), float(span_s)
-        self.start_ns = log_start_ns(self.path)
+        self.index = log_index(self.path)
+        self.start_ns = log_start_ns(self.path, index=self.index)
         self.held: VoyageLog | None = None
         self.held_range = (0.0, -1.0)
 
@@ -418,7 +421,8 @@ class ReadAhead:
         if not (self.held is not None and self.held_range[0] <= lo and hi <= self.held_range[1]):
             self.held = None  # the span read before is dropped before the next is read
             self.held_range = (lo, max(hi, lo + self.span_s))
-            self.held = read_log(self.path, topics=self.topics, time_range_s=self.held_range, start_ns=self.start_ns)
+            self.held = read_log(self.path, topics=self.topics, time_range_s=self.held_range, start_ns=self.start_ns,
+                                 index=self.index)
         return self._slice(self.held, lo, hi)
 
     def _slice(self, g: VoyageLog, lo: float, hi: float) -> VoyageLog:
