@@ -1694,9 +1694,13 @@ def log_start_ns(path: str | Path, index: LogIndex | None = None) -> int | None:
     return lg.start_ns if lg.start_source in START_METADATA else None
 
 
-NAV_BATCH = 65536
+NAV_BATCH = 8192
 """Navigation topics longer than this are decoded this many messages at a time straight into
-columns, so that a month of 1 Hz output never holds millions of decoded records at once."""
+columns, so that a month of 1 Hz output never holds millions of decoded records at once. A
+batch's raw messages and decoded records are short-lived small Python objects (about 1.3 kB a
+1 Hz record): 65,536 at a time made ~90 MB of them on every read of a day, and the interpreter's
+arenas they left part-used were most of the fixed-lag memory curve's creep (issue 13); 8,192
+keeps that near 10 MB and reads a 20-day log's 1.7 M records in 20 % less CPU."""
 _NAV_KEYS = ("t_s", "lat_deg", "lon_deg", "height_m", "vel_ned_mps", "rpy_deg")
 
 
