@@ -134,9 +134,21 @@ def test_robust_fixed_lag_is_close_to_the_batch(voyage, pair):
 
 def test_each_window_reads_its_span_and_memory_stays_flat(voyage, monkeypatch):
     """Windows of 1 h: each read covers one window (plus the lead-in and margins), never the
-    log; the resident set after every window from the third on stays within 25 MB of the third's."""
-    spans, rss = [], []
+    log; the log's summary is parsed once for the whole run, not again for every window (issue
+    13: on a 90-day log those parses were ~100 MB of short-lived objects each, whose fragmented
+    arenas made the memory creep); the resident set after every window from the third on stays
+    within 25 MB of the third's."""
+    import mcap.reader
+
+    spans, rss, parses = [], [], [0]
     real = ios.read_log
+    parse = mcap.reader._read_summary_from_stream_reader
+
+    def count(*a, **kw):
+        parses[0] += 1
+        return parse(*a, **kw)
+
+    monkeypatch.setattr(mcap.reader, "_read_summary_from_stream_reader", count)
 
     def spy(path, topics=None, with_imu=True, **kw):
         lg = real(path, topics=topics, with_imu=with_imu, **kw)
@@ -153,6 +165,7 @@ def test_each_window_reads_its_span_and_memory_stays_flat(voyage, monkeypatch):
     assert n >= 20 and len(rss) == n and len(spans) == n
     assert all(r is not None for r, _ in spans)
     assert max(k for _, k in spans) <= 3600 + ios.FIRST_SPAN_S + 2 * ios.READ_MARGIN_S + 200
+    assert parses[0] == 1, parses
     assert max(rss[2:]) - rss[2] < 25.0, rss
 
 

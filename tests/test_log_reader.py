@@ -237,3 +237,73 @@ def test_the_message_index_locates_the_messages(log_path, monkeypatch):
     assert located and all(located) and strided and all(strided)
     monkeypatch.setattr(ml, "_locate", lambda buf, index: None)  # force the walk
     _same(read_log(log_path), walked)
+
+
+def _same_parts(a, b):
+    """:func:`_same` for reads that may lack the fixes or the IMU record."""
+    if a.fixes is None:
+        assert b.fixes is None
+        a.fixes = b.fixes = {}
+    if a.imu_t_ns is None:
+        assert b.imu_t_ns is None
+        a.imu_t_ns = a.imu_dtheta_rad = a.imu_dv_mps = b.imu_t_ns = b.imu_dtheta_rad = b.imu_dv_mps = np.zeros(0)
+    _same(a, b)
+
+
+@pytest.fixture
+def summaries(monkeypatch):
+    """How many times the mcap library parses a summary section."""
+    import mcap.reader
+
+    count = [0]
+    orig = mcap.reader._read_summary_from_stream_reader
+
+    def spy(*a, **kw):
+        count[0] += 1
+        return orig(*a, **kw)
+
+    monkeypatch.setattr(mcap.reader, "_read_summary_from_stream_reader", spy)
+    return count
+
+
+def test_a_log_index_read_once_serves_every_time_range_read(log_path, summaries, decompressed):
+    """``read_log(..., index=log_index(path))`` is the plain read, span by span, topic by topic,
+    and parses the summary no more (issue 13: the fixed-lag windows did, twice a window)."""
+    idx = ml.log_index(log_path)
+    assert summaries[0] == 1 and len(idx.chunk_offset) == len(_chunks(log_path))
+    assert np.all(np.diff(idx.chunk_offset.astype(np.int64)) > 0) and idx.mi_start[-1] == len(idx.mi_channel)
+    summaries[0] = 0
+    cases = [dict(), dict(with_imu=False), dict(topics=["/imu"], time_range_s=(300.0, 600.0)),
+             dict(topics=["/ins/nav", "/fix", "/log"], with_imu=False, time_range_s=(-1e9, 250.0)),
+             dict(topics=["/truth/nav", "/imu"], time_range_s=(599.95, 1200.0)),
+             dict(topics=["/ins/nav"], time_range_s=(5000.0, 6000.0)), dict(topics=[])]
+    for kw in cases:
+        decompressed.clear()
+        a = read_log(log_path, index=idx, **kw)
+        used = list(decompressed)
+        assert summaries[0] == 0, kw
+        decompressed.clear()
+        b = read_log(log_path, **kw)
+        summaries[0] = 0
+        assert used == decompressed, kw  # the same chunks, in the same order
+        assert a.warnings == b.warnings and a.start_source == b.start_source and set(a.log_time_ns) == set(b.log_time_ns)
+        assert all(np.array_equal(a.log_time_ns[t], b.log_time_ns[t]) for t in a.log_time_ns)
+        _same_parts(a, b)
+    assert ml.log_start_ns(log_path, index=idx) == ml.log_start_ns(log_path) and summaries[0] == 1
+
+
+def test_an_index_of_a_file_that_has_changed_is_not_used(log_path, tmp_path, summaries):
+    p = tmp_path / "v.mcap"
+    p.write_bytes(log_path.read_bytes())
+    idx = ml.log_index(p)
+    simulate(scenario(voyage={"duration_h": 0.1, "route": [[44.0, -30.0], [44.1, -29.9]], "speed_kn": 12.0},
+                      ins={"rate_hz": 5.0}), p)
+    summaries[0] = 0
+    a = read_log(p, with_imu=False, index=idx)
+    assert summaries[0] == 1  # the file's own summary, read afresh
+    _same_parts(a, read_log(p, with_imu=False))
+    with pytest.raises(ml.LogError, match="no such file"):
+        ml.log_index(tmp_path / "none.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log_path.read_bytes()[:100_000])
+    assert ml.log_index(cut) is None  # no summary: read_log reads such a file front to back

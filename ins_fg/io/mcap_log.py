@@ -1576,7 +1576,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         raise LogError(f"{p}: no such file")
     rng_ns = None
     if time_range_s is not None:
-        base = start_ns if start_ns is not None else log_start_ns(p)
+        base = start_ns if start_ns is not None else log_start_ns(p, index=index)
         if base is None:
             raise LogError(f"{p}: time_range_s needs the voyage start, and the log's metadata has none "
                            f"(give start_ns)")
