@@ -13,11 +13,12 @@ RSS). With ``--base`` (a checkout of other code, e.g. ``git worktree add /tmp/ba
 same is run with that code on the same log, and the two solutions are compared (largest
 difference of the means in sigmas, and of the sigmas relative).
 
-``--part fixedlag90 [--days 90] [--long PATH] [--window H --lag H]`` (issue 13): the streamed
-fixed-lag smooth (``ins_fg.smooth(path, method="fixed-lag")``, read window by window) of a long
-semi-analytic voyage with 1 Hz INS output, simulated on first use at ``--long`` (a day takes
-about 25 s of CPU to simulate); prints the resident set after every window (the memory curve),
-the wall and CPU time, and the peak.
+``--part fixedlag90 [--days 90] [--long PATH] [--window H --lag H] [--split]`` (issue 13): the
+streamed fixed-lag smooth (``ins_fg.smooth(path, method="fixed-lag")``, read window by window) of
+a long semi-analytic voyage with 1 Hz INS output, simulated on first use at ``--long`` (a day
+takes about 25 s of CPU to simulate); prints the resident set after every window (the memory
+curve) and the peak within it, the wall and CPU time, and the process peak; ``--split`` adds
+where the resident set is (glibc's heap, anonymous mappings, CPython's small-object arenas).
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ins_fg import frames  # noqa: E402
+from ins_fg.progress import resident_mb  # noqa: E402
 from ins_fg.io.mcap_log import read_log  # noqa: E402
 from ins_fg.scenario import from_dict  # noqa: E402
 from ins_fg.simulate import simulate  # noqa: E402
@@ -280,10 +282,62 @@ def month(log: Path, base: Path | None) -> None:
 
 
 def _rss_mb() -> float:
-    for line in open("/proc/self/status"):
-        if line.startswith("VmRSS:"):
-            return float(line.split()[1]) / 1024.0
-    return float("nan")
+    r = resident_mb()
+    return float("nan") if r is None else r
+
+
+def memory_split() -> dict:
+    """Where the resident set is (Linux), MB: ``heap`` (glibc's main arena, the ``[heap]``
+    mapping), ``anon`` (anonymous mappings: CPython's 1 MiB small-object arenas, glibc's mmapped
+    blocks, numba/LLVM), ``file`` (libraries and other mapped files); ``arenas``, CPython's
+    small-object arenas in use now (1 MiB each), and ``malloc_used`` / ``malloc_free``, glibc's
+    bytes in use and free in its heap (``mallinfo2``). Empty where ``/proc`` is not."""
+    import ctypes
+    import re
+
+    out: dict = {}
+    try:
+        cur = None
+        heap = anon = files = 0.0
+        for line in open("/proc/self/smaps"):
+            f = line.split()
+            if f and "-" in f[0] and not f[0].endswith(":"):
+                cur = f[5] if len(f) > 5 else ""
+            elif f and f[0] == "Rss:":
+                kb = float(f[1]) / 1024.0
+                if cur == "[heap]":
+                    heap += kb
+                elif cur == "" or cur.startswith("[anon"):
+                    anon += kb
+                elif not cur.startswith("["):
+                    files += kb
+        out.update(heap=heap, anon=anon, file=files)
+    except OSError:
+        return out
+    with tempfile.TemporaryFile("w+") as tf:  # sys._debugmallocstats writes to the C stderr
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(tf.fileno(), 2)
+        try:
+            sys._debugmallocstats()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tf.seek(0)
+        m = re.search(r"# arenas allocated current\s*=\s*([\d,]+)", tf.read())
+    if m:
+        out["arenas"] = int(m.group(1).replace(",", ""))
+    try:
+        class _MI2(ctypes.Structure):
+            _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                       "fsmblks", "uordblks", "fordblks", "keepcost")]
+        fn = ctypes.CDLL("libc.so.6").mallinfo2
+        fn.restype = _MI2
+        mi = fn()
+        out.update(malloc_used=mi.uordblks / 2 ** 20, malloc_free=mi.fordblks / 2 ** 20)
+    except (OSError, AttributeError):
+        pass
+    return out
 
 
 def fixed_lag_curve(log_path: Path, window_h: float, lag_h: float, every: int) -> None:
@@ -318,8 +372,10 @@ def fixed_lag_curve(log_path: Path, window_h: float, lag_h: float, every: int) -
           f"RSS {_rss_mb():.0f} MB, peak {_peak_mb():.0f} MB")
 
 
-def fixed_lag_stream_curve(log_path: Path, window_h: float, lag_h: float, every: int) -> None:
-    """The memory curve of the streamed fixed-lag INS-output smooth: RSS after every window."""
+def fixed_lag_stream_curve(log_path: Path, window_h: float, lag_h: float, every: int, split: bool = False) -> None:
+    """The memory curve of the streamed fixed-lag INS-output smooth: RSS after every window and
+    the peak within it (VmHWM, reset after each window); with ``split``, where the resident set
+    is (:func:`memory_split`)."""
     from ins_fg.smoothing.ins_output_stream import smooth_ins_output_stream
 
     print(f"# streamed fixed-lag INS-output smooth of {log_path} ({log_path.stat().st_size / 1e9:.2f} GB), window "
@@ -329,11 +385,20 @@ def fixed_lag_stream_curve(log_path: Path, window_h: float, lag_h: float, every:
     curve = []
     c0, t0 = time.process_time(), time.perf_counter()
 
+    exact = _reset_peak()
+
     def on_window(w, info):
-        curve.append((w, info["t_s"], info["rss_mb"], time.perf_counter() - t0, time.process_time() - c0))
+        peak = _peak_mb()
+        _reset_peak()
+        curve.append((w, info["t_s"], info["rss_mb"], time.perf_counter() - t0, time.process_time() - c0, peak))
         if w % every == 0:
+            more = ""
+            if split:
+                more = "  " + "  ".join(f"{k} {v:.0f}" if k == "arenas" else f"{k} {v:.1f}"
+                                        for k, v in memory_split().items())
             print(f"window {w:4d}  day {info['t_s'] / 86400.0:6.2f}  RSS {info['rss_mb']:7.1f} MB  "
-                  f"wall {curve[-1][3]:7.1f} s  cpu {curve[-1][4]:7.1f} s", flush=True)
+                  f"peak in it {peak:7.1f} MB{'' if exact else ' (process)'}  "
+                  f"wall {curve[-1][3]:7.1f} s  cpu {curve[-1][4]:7.1f} s{more}", flush=True)
 
     cfg = SmootherConfig(method="fixed-lag", window_s=window_h * 3600.0, lag_s=lag_h * 3600.0)
     sol = smooth_ins_output_stream(log_path, cfg, InsOutputOptions(), on_window=on_window)
@@ -347,6 +412,7 @@ def fixed_lag_stream_curve(log_path: Path, window_h: float, lag_h: float, every:
           f"({1000.0 * cpu / max(n, 1):.0f} ms cpu a window); RSS after window 1 {rss[0]:.0f} MB, after the last "
           f"{rss[-1]:.0f} MB, min/max after window 1 {rss[1:].min() if n > 1 else rss[0]:.0f}/"
           f"{rss[1:].max() if n > 1 else rss[0]:.0f} MB, slope over the second half {slope:+.3f} MB a window; "
+          f"the peak within a window {min(c[5] for c in curve):.0f} to {max(c[5] for c in curve):.0f} MB; "
           f"process peak {_peak_mb():.0f} MB (with the assembled solution)")
     print(f"fit ok {s['fit']['ok']} (chi2/dof {s['fit']['cost_per_dof']:.2f}, {s['fit']['segments']['failed']} of "
           f"{s['fit']['segments']['n']} segments fail), converged {s['converged']}, windows failing their own test "
@@ -368,6 +434,8 @@ def main() -> None:
     ap.add_argument("--base", default=None, help="with --part month: a checkout of other code to run alike")
     ap.add_argument("--days", type=float, default=90.0, help="with --part fixedlag90: voyage length, days")
     ap.add_argument("--long", default=None, help="with --part fixedlag90: the long log (simulated if missing)")
+    ap.add_argument("--split", action="store_true", help="with --part fixedlag90: where the resident set is after "
+                    "each window ([heap], anonymous mappings, CPython's arenas, glibc's in-use and free bytes)")
     a = ap.parse_args()
     tmp = Path(a.tmp)
     tmp.mkdir(parents=True, exist_ok=True)
@@ -384,7 +452,7 @@ def main() -> None:
             simulate(scenario("semi_analytic", 24.0 * a.days, 1.0), p)
             print(f"(simulated {a.days:g} d in {time.perf_counter() - t0:.0f} s wall, {time.process_time() - c0:.0f} s "
                   f"cpu)", flush=True)
-        fixed_lag_stream_curve(p, a.window, a.lag, a.every)
+        fixed_lag_stream_curve(p, a.window, a.lag, a.every, a.split)
         return
     if a.part == "fixedlag":
         fixed_lag_curve(Path(a.days30) if a.days30 else tmp / "sa_30d.mcap", a.window, a.lag, a.every)
