@@ -1587,7 +1587,7 @@ def read_log(path: str | Path, topics: list[str] | None = None, with_imu: bool =
         if head != _MAGIC:
             raise LogError(f"{p}: not an MCAP file (bad magic {head!r})")
         size = p.stat().st_size
-        if not _read_indexed(f, size, col, index):
+        if not (_read_indexed(f, size, col) if index is None else _read_indexed(f, size, col, index)):
             note = col.summary_note
             col = _Collector(p, topics, with_imu, rng_ns, compact_imu)
             _read_stream(f, size, col)
