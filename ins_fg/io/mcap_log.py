@@ -1060,9 +1060,10 @@ def _chunk_data(body) -> bytes:
 class LogIndex:
     """A log file's summary, read once (:func:`log_index`) for many :func:`read_log` calls on
     the same file (``read_log(..., index=...)``): the fixed-lag smoothers read a month-long log
-    window by window, and parsing its chunk index afresh for every window cost a second of CPU
-    and tens of MB of short-lived Python objects a window, which fragmented the interpreter's
-    small-object arenas (the resident set crept up window after window, issue 13).
+    window by window, and parsing its chunk index afresh, twice a window, cost ~0.3 s of CPU and
+    ~21 MB of short-lived Python objects per 20 days of a 1 Hz log each time; those fragmented
+    the interpreter's small-object arenas (the resident set crept up window after window, issue
+    13).
 
     The chunk index is kept as arrays, sorted by file offset: per chunk its offset and length,
     the length of its message indexes and its messages' first and last log times (Unix ns); the
