@@ -1458,6 +1458,12 @@ def _fill_between(W, Ji, Jj, Jb, res, H_b, dsf, has_sf, sf0, dz_i, dz_j, r_z, in
 BLOCK_KINDS = ("between", "prior", "height", "fix", "heading", "log", "current_level", "zupt")
 """The kinds of :func:`residual_blocks`, in the order it lists them."""
 
+AID_KINDS = ("heading", "log")
+"""The blocks :meth:`RawImuProblem.blocks` makes afresh with their weights at every call."""
+
+KEPT_KINDS = tuple(k for k in BLOCK_KINDS if k not in AID_KINDS)
+"""The blocks :meth:`RawImuProblem.blocks` keeps, unweighted, for the last whole-voyage state."""
+
 
 def residual_blocks(p: Prepared, L: Layout, x: State, fix_w: NDArray, head_w: NDArray, log_w: NDArray,
                     fix_active: NDArray, lo: int = 0, hi: int | None = None, prior: Any = None,
@@ -1690,10 +1696,13 @@ class RawImuProblem:
         """Whitened blocks of nodes ``[lo, hi)`` (:func:`residual_blocks`) under the current
         weights and active fixes.
 
-        For the whole voyage, the blocks at the last state asked for are kept unweighted, so
-        that reweighting at the same state (the robust stage's next iteration, at the line
-        search's accepted point; the marginals at the solution) only rescales the rows of the
-        fixes, heading and log by the square roots of their new weights."""
+        For the whole voyage, the blocks at the last state asked for are kept unweighted (but
+        the heading and log rows, :data:`AID_KINDS`), so that reweighting at the same state (the
+        robust stage's next iteration, at the line search's accepted point; the marginals at the
+        solution) only rescales the fixes' rows by the square roots of their new weights. The
+        heading and log rows are made with their weights at every call (one numba pass each):
+        kept beside a weighted copy, they were a long voyage's largest arrays (4 GB for 30 days
+        of 1 Hz log and heading)."""
         w = self.weights
         if lo != 0 or hi != self.n_nodes or prior is not None:
             return residual_blocks(self.p, self.L, x, w.fix, w.head, w.log, self.fix_active, lo, hi, prior)
@@ -1711,18 +1720,20 @@ class RawImuProblem:
             spare = self._spare_between()
             self._unweighted = c = None  # memory: the old blocks go before the new ones are built
             c = (x, self.fix_active.copy(), residual_blocks(p, self.L, x, *ones, self.fix_active, lo, hi, prior,
-                                                            between_out=spare))
+                                                            between_out=spare, kinds=KEPT_KINDS))
             del spare
             self._unweighted = c
-        sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None, "heading": np.sqrt(w.head),
-              "log": np.sqrt(w.log)}
+        sw = {"fix": np.sqrt(w.fix[self.fix_active]) if len(w.fix) else None}
         out = []
         for kind, keys, As, b in c[2]:
             if kind in sw and not np.all(sw[kind] == 1.0):  # unit weights (no reweighting yet): no copy
                 f = sw[kind]
                 As, b = [A * f[:, None, None] for A in As], b * f[:, None]
             out.append((kind, keys, As, b))
-        return out
+        # the heading and log rows, made with their weights at every call (one numba pass each):
+        # kept unweighted beside a weighted copy they were the largest arrays of a long voyage
+        aids = residual_blocks(p, self.L, x, ones[0], w.head, w.log, self.fix_active, lo, hi, prior, kinds=AID_KINDS)
+        return sorted(out + aids, key=lambda blk: BLOCK_KINDS.index(blk[0]))
 
     def _spare_between(self) -> tuple | None:
         """The kept blocks' between arrays ``(A_i, A_j, b)`` if nothing but the kept blocks holds
@@ -1787,6 +1798,10 @@ class RawImuProblem:
             # the unweighted residuals at this state are known (every fix was active): a rejected
             # measurement's weight is zero, the others' one, so its rows are scaled by 0 or 1
             blocks = [(kind, keys, [], b * w[kind][:, None] if kind in w else b) for kind, keys, b in kept[2]]
+            if not any(kind in AID_KINDS for kind, _, _ in kept[2]):  # those are not kept (blocks())
+                aids = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool),
+                                       kinds=AID_KINDS)
+                blocks = sorted(blocks + aids, key=lambda blk: BLOCK_KINDS.index(blk[0]))
         else:
             blocks = residual_blocks(p, self.L, x, w["fix"], w["heading"], w["log"], np.ones(nf, bool))
         if self.seams:
