@@ -152,3 +152,21 @@ def test_measurement_norms_equal_the_vectorised_factors(problem):
                                         aid["through_water"])
         ref = np.linalg.norm(res, axis=1)
         np.testing.assert_allclose(raw_imu.measurement_norms(p, x, kind, m), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_a_forward_filter_breakdown_is_a_clear_error_naming_where(problem, monkeypatch):
+    """Non-finite numbers inside the filter's numba loop (LinAlgError from its LAPACK fallback)
+    become a SmootherError that names the nodes, their times and which inputs were not finite,
+    not a traceback from inside numba."""
+    from ins_fg.smoothing.config import SmootherError
+
+    p, prob, _, _ = problem
+
+    def broken(*args):
+        args[6][:] = np.nan  # the IMU factors' residuals of the chunk
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
+
+    monkeypatch.setattr(raw_imu, "_filter_nodes", broken)
+    with pytest.raises(SmootherError, match=r"forward filter .* between nodes 0 and \d+ \(t = [\d.]+ to [\d.]+ s; "
+                                            r"non-finite: the IMU factors' residuals; LinAlgError"):
+        raw_imu.start_state(p, p.cfg, prob.L)

@@ -987,6 +987,21 @@ def _filter_nodes(j, j_last, dx, P, Ai, Aj, bb, j_first, ptr, H, b, has_fix, est
     return j, _FILTER_DONE
 
 
+def _filter_breakdown(p: Prepared, k: int, k_end: int, between: tuple, Hs: NDArray, bs: NDArray, P: NDArray,
+                      err: Exception) -> str:
+    """The message of a forward filter that met non-finite numbers between nodes ``k`` and
+    ``k_end``: where, and which of its inputs were not finite."""
+    bad = [name for name, a in (("the IMU factors' rows of their first node", between[0]),
+                                ("the IMU factors' rows of their second node", between[1]),
+                                ("the IMU factors' residuals", between[2]), ("the aid rows", Hs),
+                                ("the aid residuals", bs), ("the covariance", P)) if not np.all(np.isfinite(a))]
+    t_a, t_b = float(p.node_t[k]), float(p.node_t[min(k_end, len(p.node_t) - 1)])
+    return (f"the forward filter (the initial guess) met non-finite numbers between nodes {k} and {k_end} "
+            f"(t = {t_a:.3f} to {t_b:.3f} s; {'non-finite: ' + ', '.join(bad) if bad else 'its inputs are finite'}; "
+            f"{type(err).__name__}: {err}); this is a fault of the smoother, please report it with the log; a "
+            f"shorter smoother.node_interval_s (--node-interval) may avoid it")
+
+
 def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
     """A forward Kalman filter over the smoother's own factors: the starting point of the
     optimisation and the statistical test of every fix.
@@ -1178,8 +1193,11 @@ def forward_filter(p: Prepared, L: Layout, cfg: SmootherConfig) -> dict:
             # through the nodes of the chunk in numba, back here at a fix, a large attitude
             # correction (to iterate with relinearised rows) or the attitude limit
             j_first, ptr, Hs, bs = aid_rows[-1]
-            j, code = _filter_nodes(j, built - k0, dx, P, between[0], between[1], between[2], j_first, ptr, Hs, bs,
-                                    has_fix, est, att_lim, float(s[0]), n)
+            try:
+                j, code = _filter_nodes(j, built - k0, dx, P, between[0], between[1], between[2], j_first, ptr, Hs,
+                                        bs, has_fix, est, att_lim, float(s[0]), n)
+            except (np.linalg.LinAlgError, ZeroDivisionError) as e:
+                raise SmootherError(_filter_breakdown(p, k, k0 + built - k0, between, Hs, bs, P, e)) from None
             if code == _FILTER_DONE:
                 continue
             if code == _FILTER_RESTART:
