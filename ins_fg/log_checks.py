@@ -221,7 +221,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     # duplicates: a later sample with the time and the increments of an earlier one (a block
     # written twice); two different samples for one time are refused below, with the order
     dup = np.zeros(n, bool)
-    j_back = _first_not_increasing(t)
+    j_back = first_not_increasing(t)
     if j_back >= 0:
         order = np.lexsort((np.arange(n), t))
         same_t = np.r_[False, np.diff(t[order]) == 0]
@@ -241,7 +241,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     any_dup = bool(dup.any())
     ik = np.nonzero(keep)[0] if any_dup else None  # None: every sample (no index array)
     tk = t[ik] if any_dup else t
-    j = (_first_not_increasing(tk) if any_dup else j_back) + 1
+    j = (first_not_increasing(tk) if any_dup else j_back) + 1
     if j > 0:
         a, b = (int(ik[j - 1]), int(ik[j])) if any_dup else (j - 1, j)
         if tk[j] == tk[j - 1]:
@@ -258,7 +258,7 @@ def _check_imu(log: VoyageLog, counts: dict, events: list, gyro_range_dps, accel
     else:
         dt_nom = 0
     if nk > 0:
-        cand = _steps_at_least(tk, dt_nom, CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)
+        cand = steps_at_least(tk, dt_nom, CLOCK_STEP_MIN_S * 1e9 - 0.5 * dt_nom)
         extra_c = tk[cand + 1] - tk[cand] - dt_nom
         extra = dict(zip(cand.tolist(), extra_c.tolist()))
         whole = np.round(extra_c / 1e9)
@@ -332,7 +332,7 @@ def _plain_counts(x) -> bool:
 
 
 @numba.njit(cache=True)
-def _first_not_increasing(t):
+def first_not_increasing(t):
     """The first ``j`` with ``t[j + 1] <= t[j]``, or -1."""
     for j in range(len(t) - 1):
         if t[j + 1] <= t[j]:
@@ -341,7 +341,7 @@ def _first_not_increasing(t):
 
 
 @numba.njit(cache=True)
-def _steps_at_least(t, dt_nom, min_extra):
+def steps_at_least(t, dt_nom, min_extra):
     """The ``j`` (int64) with ``t[j + 1] - t[j] - dt_nom >= min_extra``."""
     n = 0
     for j in range(len(t) - 1):

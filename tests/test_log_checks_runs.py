@@ -73,10 +73,10 @@ def test_nonfinite_rows_and_time_steps():
     assert np.flatnonzero(lc._nonfinite_rows(th, dv)).tolist() == [10, 500, 999]
     assert np.flatnonzero(lc._nonfinite_rows(th.astype(np.float32), dv.astype(np.float32))).tolist() == [10, 500, 999]
     t = np.arange(0, 10_000_000, 10_000, dtype=np.int64)
-    assert lc._first_not_increasing(t) == -1
+    assert lc.first_not_increasing(t) == -1
     t2 = t.copy()
     t2[300] = t2[299]
-    assert lc._first_not_increasing(t2) == 299
+    assert lc.first_not_increasing(t2) == 299
     t3 = t.copy()
     t3[700:] += 2_000_000_000
-    assert lc._steps_at_least(t3, 10_000, 1e9 - 5_000).tolist() == [699]
+    assert lc.steps_at_least(t3, 10_000, 1e9 - 5_000).tolist() == [699]

@@ -38,6 +38,7 @@ from ..earth import OMEGA_IE_RADPS
 from ..ins import strapdown
 from ..ins.lean_strapdown import dead_reckon_kernel
 from ..io.mcap_log import QuantizedArray, VoyageLog, imu_rows
+from ..log_checks import first_not_increasing, steps_at_least
 from ..modulation import table_track
 from ..rotations import exp_so3, log_so3
 from ..units import DEG, DEG_PER_H, DEG_PER_RTH, HOUR, MICRO_G, PPM, UG_PER_RTHZ
@@ -193,15 +194,6 @@ def _column_sums(a) -> NDArray:
 
 
 @numba.njit(cache=True)
-def _first_not_increasing(t):
-    """The index of the first sample whose time is not after the one before, or -1."""
-    for i in range(1, len(t)):
-        if t[i] <= t[i - 1]:
-            return i
-    return -1
-
-
-@numba.njit(cache=True)
 def _diff_rank(t, m):
     """How many of the intervals ``t[i] - t[i - 1]`` are below ``m`` and how many equal it."""
     below = 0
@@ -213,22 +205,6 @@ def _diff_rank(t, m):
         elif d == m:
             same += 1
     return below, same
-
-
-@numba.njit(cache=True)
-def _gap_starts(t, lim):
-    """The samples after an interval longer than ``lim`` (ns)."""
-    n = 0
-    for i in range(1, len(t)):
-        if t[i] - t[i - 1] > lim:
-            n += 1
-    out = np.empty(n, np.int64)
-    n = 0
-    for i in range(1, len(t)):
-        if t[i] - t[i - 1] > lim:
-            out[n] = i
-            n += 1
-    return out
 
 
 def median_interval_ns(t: NDArray) -> float:
@@ -262,14 +238,14 @@ def check_imu(log: VoyageLog) -> tuple[NDArray, NDArray, NDArray, float, list]:
             i = int(np.argmax(bad))
             raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s is not finite (NaN or inf)")
     t = np.ascontiguousarray(t, np.int64)
-    i = int(_first_not_increasing(t))
+    i = int(first_not_increasing(t)) + 1  # the first sample not after the one before, or 0
     if i > 0:
         what = "repeats the previous time stamp" if t[i] == t[i - 1] else "goes backwards in time"
         raise SmootherError(f"{log.path}: /imu sample {i} at t = {t[i] / 1e9:.6f} s {what} "
                             f"(previous {t[i - 1] / 1e9:.6f} s)")
     dt_nom = median_interval_ns(t)
-    # an interval d is a gap when d > 1.5 dt_nom; for integer d that is d > floor(1.5 dt_nom)
-    gap_idx = _gap_starts(t, np.int64(np.floor(1.5 * dt_nom)))
+    # an interval d is a gap when d > 1.5 dt_nom; for integer d that is d >= floor(1.5 dt_nom) + 1
+    gap_idx = steps_at_least(t, 0, np.int64(np.floor(1.5 * dt_nom)) + 1) + 1
     gaps = [{"t_s": float(t[i - 1] / 1e9), "duration_s": float((t[i] - t[i - 1] - dt_nom) / 1e9), "sample": int(i)}
             for i in gap_idx.tolist()]
     return log.imu_t_ns, th, dv, dt_nom, gaps
